@@ -1,0 +1,441 @@
+"""Scenes: the TOML file a user writes, checked against one schema.
+
+The schema below is the single source of truth for every key: its type,
+unit, default and valid range.  README's key table is generated from it
+(``python -m hgd_mpi keys``) and a test checks the two agree.
+
+Every problem is a :class:`SceneError` whose message names the key and the
+valid range.  Checks depend only on the scene, so every rank reaches the
+same verdict without talking to the others.
+"""
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import sizes as size_codes
+
+
+class SceneError(ValueError):
+    """A scene that cannot be run, with a message meant for the user."""
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: str              # "int", "float", "bool", "str", "choice", "range", "list"
+    default: object
+    unit: str
+    doc: str
+    lo: float = None       # bounds for numbers (and every element of a list)
+    hi: float = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    length: tuple = ()     # allowed list lengths
+    required: bool = False
+
+    def range_text(self):
+        if self.kind == "choice":
+            return " | ".join(f'"{c}"' for c in self.choices)
+        if self.kind == "bool":
+            return "true | false"
+        if self.kind == "str":
+            return "any path"
+        if self.lo is None and self.hi is None:
+            return "any"
+        lo = "-inf" if self.lo is None else _fmt(self.lo)
+        hi = "inf" if self.hi is None else _fmt(self.hi)
+        text = f"{'(' if self.lo_open or self.lo is None else '['}{lo}, {hi}{')' if self.hi_open or self.hi is None else ']'}"
+        if self.kind in ("list", "range"):
+            n = " or ".join(str(x) for x in self.length)
+            text = f"{n} numbers, each in {text}"
+        if self.kind == "range":
+            text += ", ascending"
+        return text
+
+
+def _fmt(x):
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+_FRACTION = dict(lo=0.0, hi=1.0)
+_SIZE = dict(lo=0.0, lo_open=True, hi=1e3)
+
+GRAIN_KEYS = {
+    "distribution": Key("choice", "mono", "", "grain-size distribution by number of cells "
+                        "(cells have equal volume, so also by solid volume)",
+                        choices=("mono", "bidisperse", "uniform", "powerlaw", "lognormal")),
+    "size": Key("float", 1e-3, "m", "grain diameter (mono)", **_SIZE),
+    "sizes": Key("list", [1e-3, 2e-3], "m", "the two diameters (bidisperse)", length=(2,), **_SIZE),
+    "fractions": Key("list", [0.5, 0.5], "", "fraction of solid cells holding each of `sizes` "
+                     "(bidisperse; must add up to 1)", length=(2,), **_FRACTION),
+    "s_min": Key("float", 0.5e-3, "m", "smallest diameter (uniform, powerlaw, lognormal)", **_SIZE),
+    "s_max": Key("float", 2e-3, "m", "largest diameter (uniform, powerlaw, lognormal)", **_SIZE),
+    "exponent": Key("float", 3.0, "", "number density p(s) ~ s^-exponent (powerlaw)", lo=-10, hi=10),
+    "median": Key("float", 1e-3, "m", "median diameter (lognormal, truncated to [s_min, s_max])", **_SIZE),
+    "sigma": Key("float", 0.5, "", "standard deviation of ln(s) (lognormal)", lo=0.0, lo_open=True, hi=5.0),
+}
+
+SCHEMA = {
+    "domain": {
+        "shape": Key("list", None, "cells", "lattice size: [ny] (1-D, vertical) or [nx, ny] (2-D)",
+                     lo=1, hi=2**31 - 1, length=(1, 2), required=True),
+        "M": Key("int", 100, "cells", "microstructural cells per spatial cell", lo=1, hi=100000),
+        "cell_size": Key("float", 0.01, "m", "side dx = dy of a spatial cell", lo=0.0, lo_open=True, hi=1e6),
+        "boundary_x": Key("choice", "wall", "", "boundary along x (periodic needs an even nx)",
+                          choices=("wall", "periodic")),
+        "boundary_y": Key("choice", "wall", "", "boundary along y (periodic needs an even ny)",
+                          choices=("wall", "periodic")),
+    },
+    "physics": {
+        "g": Key("float", 9.81, "m/s^2", "gravity", lo=0.0, lo_open=True, hi=1e6),
+        "u": Key("float", None, "m/s", "velocity scale; default sqrt(g * cell_size)",
+                 lo=0.0, lo_open=True, hi=1e6),
+        "alpha": Key("float", 1.0, "", "diffusivity D = alpha * u * s (sideways void motion)", lo=0.0, hi=1e6),
+        "nu_cs": Key("float", 0.5, "", "critical solid fraction: no grain moves into a column at or above it",
+                     lo=0.0, lo_open=True, hi=1.0),
+        "repose_angle": Key("float", 30.0, "degrees", "imposed angle of repose phi", lo=0.0, hi=90.0, hi_open=True),
+        "segregation_exponent": Key("float", 1.0, "", "e in P_up = (u dt/dy) (s_h/s)^e", lo=0.0, hi=10.0),
+        "P_stab": Key("float", 0.5, "", "dt is the largest value with max P_up + 2 max P_lat <= P_stab",
+                      lo=0.0, lo_open=True, hi=1.0),
+        "dt": Key("float", None, "s", "explicit time step (instead of P_stab); an error if it needs P > 1",
+                  lo=0.0, lo_open=True, hi=1e9),
+    },
+    "grains": GRAIN_KEYS,
+    "initial": {
+        "kind": Key("choice", "filled", "", "filled box, a column/block inside an empty domain, or layers",
+                    choices=("filled", "column", "layers")),
+        "nu": Key("float", 0.5, "", "solid fraction of the filled region (filled, column)", **_FRACTION),
+        "x": Key("range", [0.0, 1.0], "fraction of width", "horizontal extent of the block (column)",
+                 length=(2,), **_FRACTION),
+        "y": Key("range", [0.0, 1.0], "fraction of height", "vertical extent of the block (column)",
+                 length=(2,), **_FRACTION),
+        "layers": Key("layers", [], "", "layers (kind = \"layers\"): array of tables, each with "
+                      "`y` = [bottom, top] (fractions of height), `nu` and optionally a `grains` table"),
+    },
+    "outlet": {
+        "x": Key("range", None, "fraction of width", "grains whose cell centre lies in this x range ...",
+                 length=(2,), **_FRACTION),
+        "y": Key("range", None, "fraction of height", "... and this y range are removed after each step "
+                 "and counted", length=(2,), **_FRACTION),
+    },
+    "run": {
+        "steps": Key("int", 1000, "steps", "number of time steps", lo=0, hi=2**32 - 1),
+        "seed": Key("int", 0, "", "key of the counter-based random generator", lo=0, hi=2**64 - 1),
+        "snapshot_every": Key("int", 100, "steps", "steps between snapshots (the first and last are always written)",
+                              lo=1, hi=2**32 - 1),
+        "output": Key("str", "hgd_output", "path", "output folder (relative to the working directory)"),
+        "plots": Key("bool", True, "", "write PNG maps/profiles at the end"),
+        "progress": Key("bool", True, "", "progress bar on rank 0"),
+    },
+    "decomposition": {
+        "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D); default: automatic",
+                    lo=1, hi=2**31 - 1, length=(1, 2)),
+    },
+}
+
+LAYER_KEYS = {"y", "nu", "grains"}
+
+
+def _check_value(where, key, spec, value):
+    def fail(msg=None):
+        raise SceneError(f"{where} {key} = {value!r}: {msg or 'expected ' + spec.range_text()}")
+
+    def check_number(x, integer):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            fail(f"expected a number in {spec.range_text()}" if not integer
+                 else f"expected an integer in {spec.range_text()}")
+        if integer and not isinstance(x, int):
+            fail(f"expected an integer in {spec.range_text()}")
+        if isinstance(x, float) and not math.isfinite(x):
+            fail(f"expected a finite number in {spec.range_text()}")
+        if spec.lo is not None and (x < spec.lo or (spec.lo_open and x <= spec.lo)):
+            fail(f"outside the valid range {spec.range_text()}")
+        if spec.hi is not None and (x > spec.hi or (spec.hi_open and x >= spec.hi)):
+            fail(f"outside the valid range {spec.range_text()}")
+
+    if spec.kind == "int":
+        check_number(value, True)
+        return int(value)
+    if spec.kind == "float":
+        check_number(value, False)
+        return float(value)
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            fail("expected true or false")
+        return value
+    if spec.kind == "str":
+        if not isinstance(value, str) or not value:
+            fail("expected a non-empty string")
+        return value
+    if spec.kind == "choice":
+        if value not in spec.choices:
+            fail(f"expected one of {spec.range_text()}")
+        return value
+    if spec.kind in ("list", "range"):
+        if not isinstance(value, list) or len(value) not in spec.length:
+            fail(f"expected {spec.range_text()}")
+        integer = key in ("shape", "grid")
+        for x in value:
+            check_number(x, integer)
+        if spec.kind == "range" and not value[0] < value[1]:
+            fail(f"expected [low, high] with low < high, {spec.range_text()}")
+        return [int(x) if integer else float(x) for x in value]
+    raise AssertionError(spec.kind)
+
+
+def _check_table(where, table, keys):
+    if not isinstance(table, dict):
+        raise SceneError(f"{where} must be a table")
+    for key in table:
+        if key not in keys:
+            raise SceneError(f"{where} unknown key {key!r}; valid keys: {', '.join(keys)}")
+    out = {}
+    for key, spec in keys.items():
+        if key in table:
+            if spec.kind == "layers":
+                out[key] = table[key]
+            else:
+                out[key] = _check_value(where, key, spec, table[key])
+        elif spec.required:
+            raise SceneError(f"{where} missing required key {key!r} ({spec.doc})")
+        else:
+            out[key] = copy.deepcopy(spec.default)
+    return out
+
+
+def _check_grains(where, grains):
+    g = _check_table(where, grains, GRAIN_KEYS)
+    kind = g["distribution"]
+    if kind == "bidisperse":
+        if abs(sum(g["fractions"]) - 1.0) > 1e-9:
+            raise SceneError(f"{where} fractions = {g['fractions']}: must add up to 1")
+    if kind in ("uniform", "powerlaw", "lognormal") and not g["s_min"] < g["s_max"]:
+        raise SceneError(f"{where} s_min = {g['s_min']} must be smaller than s_max = {g['s_max']}")
+    if kind == "lognormal" and not g["s_min"] <= g["median"] <= g["s_max"]:
+        raise SceneError(f"{where} median = {g['median']} must lie in [s_min, s_max] = "
+                         f"[{g['s_min']}, {g['s_max']}]")
+    return g
+
+
+def size_range(grains):
+    """(smallest, largest) grain size a distribution can produce, as stored
+    (after rounding to the size-code grid)."""
+    kind = grains["distribution"]
+    if kind == "mono":
+        lo = hi = grains["size"]
+    elif kind == "bidisperse":
+        used = [s for s, f in zip(grains["sizes"], grains["fractions"]) if f > 0]
+        lo, hi = min(used), max(used)
+    else:
+        lo, hi = grains["s_min"], grains["s_max"]
+    q = size_codes.decode(size_codes.encode([lo, hi]))
+    return float(q[0]), float(q[1])
+
+
+class Scene:
+    """A checked scene: ``scene.data`` holds every section with defaults
+    filled in; properties give what the engine derives from it."""
+
+    def __init__(self, data, source="scene"):
+        self.source = source
+        if not isinstance(data, dict):
+            raise SceneError(f"{source}: a scene is a table of sections")
+        for section in data:
+            if section not in SCHEMA:
+                raise SceneError(f"{source}: unknown section [{section}]; valid sections: "
+                                 f"{', '.join('[' + s + ']' for s in SCHEMA)}")
+        if "domain" not in data:
+            raise SceneError(f"{source}: missing section [domain] (it needs at least `shape`)")
+        d = {}
+        for section, keys in SCHEMA.items():
+            table = data.get(section, {})
+            if section == "grains":
+                d[section] = _check_grains(f"{source}: [grains]", table)
+            else:
+                d[section] = _check_table(f"{source}: [{section}]", table, keys)
+        self.data = d
+        self.raw = copy.deepcopy(data)
+        self._check_domain()
+        self._check_initial()
+        self._check_outlet()
+        self._derive_time_step()
+
+    # ------------------------------------------------------------ checks
+    def _check_domain(self):
+        dom = self.data["domain"]
+        shape = dom["shape"]
+        self.ndim = len(shape)
+        nx, ny = (1, shape[0]) if self.ndim == 1 else (shape[0], shape[1])
+        self.shape = (1, ny, nx)                      # (z, y, x)
+        self.periodic = (False, dom["boundary_y"] == "periodic", dom["boundary_x"] == "periodic")
+        for axis, name, n in ((1, "boundary_y", ny), (2, "boundary_x", nx)):
+            if self.periodic[axis] and n % 2:
+                raise SceneError(f"{self.source}: [domain] {name} = \"periodic\" needs an even number "
+                                 f"of cells along that axis (the pair sub-steps alternate), got {n}")
+        if self.ndim == 1 and dom["boundary_x"] != "wall":
+            raise SceneError(f"{self.source}: [domain] boundary_x: a 1-D scene has no x axis")
+        grid = self.data["decomposition"]["grid"]
+        if grid is not None:
+            if len(grid) != self.ndim:
+                raise SceneError(f"{self.source}: [decomposition] grid = {grid}: expected {self.ndim} "
+                                 f"number(s), one per axis of shape")
+            px, py = (1, grid[0]) if self.ndim == 1 else (grid[0], grid[1])
+            self.grid = (1, py, px)
+        else:
+            self.grid = None
+        self.cells = int(nx) * int(ny) * dom["M"]
+
+    def _check_initial(self):
+        ini = self.data["initial"]
+        where = f"{self.source}: [initial]"
+        base_grains = self.data["grains"]
+        self.regions = []   # (x range, y range, nu, grains) in fractions
+        if ini["kind"] == "filled":
+            self.regions.append(([0.0, 1.0], [0.0, 1.0], ini["nu"], base_grains))
+        elif ini["kind"] == "column":
+            self.regions.append((ini["x"], ini["y"], ini["nu"], base_grains))
+        else:
+            layers = ini["layers"]
+            if not isinstance(layers, list) or not layers:
+                raise SceneError(f"{where} kind = \"layers\" needs at least one [[initial.layers]] table")
+            for n, layer in enumerate(layers):
+                lw = f"{where} layers[{n}]"
+                if not isinstance(layer, dict):
+                    raise SceneError(f"{lw} must be a table")
+                for key in layer:
+                    if key not in LAYER_KEYS:
+                        raise SceneError(f"{lw} unknown key {key!r}; valid keys: y, nu, grains")
+                if "y" not in layer:
+                    raise SceneError(f"{lw} missing key 'y' = [bottom, top] (fractions of height)")
+                y = _check_value(lw, "y", SCHEMA["initial"]["y"], layer["y"])
+                nu = _check_value(lw, "nu", SCHEMA["initial"]["nu"], layer.get("nu", ini["nu"]))
+                grains = (_check_grains(f"{lw} grains", layer["grains"]) if "grains" in layer
+                          else base_grains)
+                self.regions.append(([0.0, 1.0], y, nu, grains))
+        if ini["kind"] != "layers" and ini["layers"]:
+            raise SceneError(f"{where} layers are only used with kind = \"layers\"")
+
+    def _check_outlet(self):
+        out = self.data["outlet"]
+        if (out["x"] is None) != (out["y"] is None):
+            raise SceneError(f"{self.source}: [outlet] needs both x and y ranges")
+        self.has_outlet = out["x"] is not None
+        if self.has_outlet:
+            _, ny, nx = self.shape
+            ix = cells_in(out["x"], nx)
+            iy = cells_in(out["y"], ny)
+            if ix[0] >= ix[1] or iy[0] >= iy[1]:
+                raise SceneError(f"{self.source}: [outlet] x = {out['x']}, y = {out['y']} contains "
+                                 f"no cell centre")
+            self.outlet_cells = (iy, ix)
+
+    def _derive_time_step(self):
+        dom, phy = self.data["domain"], self.data["physics"]
+        dx = dom["cell_size"]
+        self.u = phy["u"] if phy["u"] is not None else math.sqrt(phy["g"] * dx)
+        ranges = [size_range(g) for *_, g in self.regions]
+        self.s_min = min(r[0] for r in ranges)
+        self.s_max = max(r[1] for r in ranges)
+        e = phy["segregation_exponent"]
+        # Per unit dt: the largest advection and sideways probabilities the
+        # kernels can compute (s_h <= s_max, s >= s_min).
+        up_rate = self.u / dx * (self.s_max / self.s_min) ** e
+        lat_rate = phy["alpha"] * self.u * self.s_max / dx ** 2 if self.ndim > 1 else 0.0
+        total_rate = up_rate + 2.0 * lat_rate
+        if phy["dt"] is not None:
+            dt = phy["dt"]
+            p_total = total_rate * dt
+            if p_total > 1.0:
+                raise SceneError(
+                    f"{self.source}: [physics] dt = {dt:g} s needs a move probability of {p_total:.4g} > 1 "
+                    f"(max P_up = {up_rate * dt:.4g}, max P_lat = {lat_rate * dt:.4g}, "
+                    f"max P_up + 2 max P_lat must be <= 1); the largest valid dt is {1.0 / total_rate:.6g} s")
+        else:
+            dt = phy["P_stab"] / total_rate
+        self.dt = dt
+        self.max_p_up = up_rate * dt
+        self.max_p_lat = lat_rate * dt
+
+    # ------------------------------------------------------------ derived
+    @property
+    def M(self):
+        return self.data["domain"]["M"]
+
+    @property
+    def seed(self):
+        return self.data["run"]["seed"]
+
+    @property
+    def steps(self):
+        return self.data["run"]["steps"]
+
+    def with_changes(self, **sections):
+        """A new scene with some keys replaced: with_changes(run={"steps": 5})."""
+        raw = copy.deepcopy(self.raw)
+        for section, keys in sections.items():
+            raw.setdefault(section, {}).update(keys)
+        return Scene(raw, self.source)
+
+    def to_toml(self):
+        return dumps_toml(self.raw)
+
+
+def cells_in(frac_range, n):
+    """[first, stop) of the cells (of n) whose centres lie in the closed
+    fraction range."""
+    lo, hi = frac_range
+    first = max(0, math.ceil(lo * n - 0.5))
+    stop = min(n, math.floor(hi * n - 0.5) + 1)
+    return first, max(first, stop)
+
+
+def load_scene(source):
+    """A Scene from a path to a TOML file, a TOML string or a dict."""
+    if isinstance(source, Scene):
+        return source
+    if isinstance(source, dict):
+        return Scene(source, "scene")
+    path = Path(source)
+    if "\n" not in str(source) and path.suffix == ".toml":
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise SceneError(f"cannot read scene file {path}: {exc.strerror}") from None
+        name = str(path)
+    else:
+        text, name = str(source), "scene"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{name}: not valid TOML: {exc}") from None
+    return Scene(data, name)
+
+
+def dumps_toml(data):
+    """Write a scene dict back as TOML (the subset scenes use)."""
+    lines = []
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    for section, table in data.items():
+        plain = {k: v for k, v in table.items() if not (isinstance(v, list) and v and isinstance(v[0], dict))}
+        arrays = {k: v for k, v in table.items() if k not in plain}
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {value(v)}" for k, v in plain.items()]
+        for k, items in arrays.items():
+            for item in items:
+                lines.append(f"[[{section}.{k}]]")
+                lines += [f"{kk} = {value(vv)}" for kk, vv in item.items()]
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,133 @@
+"""Initial conditions, drawn with the counter-based generator so that the
+initial lattice is the same whatever the decomposition.
+
+A region (filled box, column/block, or layer) gives each of its columns
+exactly round(nu * M) grains, at the k positions with the smallest
+Philox keys for that column, with sizes drawn from the region's
+distribution.  Columns outside every region are empty; a later region
+overrides an earlier one.
+"""
+import math
+
+import numba
+import numpy as np
+
+from .config import cells_in
+from .rng import STREAM_FILL, STREAM_SIZE, STREAM_SIZE_AUX, philox4x32, uniform01
+from .sizes import CODE_ZERO, CODES_PER_OCTAVE, encode
+
+DIST_CODES = {"mono": 0, "bidisperse": 1, "uniform": 2, "powerlaw": 3, "lognormal": 4}
+_MASK32 = np.uint64(0xFFFFFFFF)
+
+
+@numba.njit(inline="always", cache=True)
+def _uniform(gid, k, attempt, stream, key0, key1):
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    w = philox4x32(gid & _MASK32, hi | np.uint64(k >> 2), attempt,
+                   np.uint64(stream << 24), key0, key1)
+    j = k & 3
+    return uniform01(w[0] if j == 0 else w[1] if j == 1 else w[2] if j == 2 else w[3])
+
+
+@numba.njit(cache=True)
+def _size_code(s):
+    c = np.rint(np.log2(s) * CODES_PER_OCTAVE) + CODE_ZERO
+    return np.uint16(min(max(c, 1.0), 65535.0))
+
+
+@numba.njit(cache=True)
+def _draw_size(gid, k, key0, key1, dist, p):
+    """Size code of the grain at cell k of column gid."""
+    u = _uniform(gid, k, 0, STREAM_SIZE, key0, key1)
+    if dist == 0:
+        return np.uint16(p[0])
+    if dist == 1:
+        return np.uint16(p[1]) if u < p[0] else np.uint16(p[2])
+    s_min, s_max = p[0], p[1]
+    if dist == 2:
+        return _size_code(s_min + u * (s_max - s_min))
+    if dist == 3:
+        a = p[2]
+        if abs(a - 1.0) < 1e-12:
+            return _size_code(s_min * (s_max / s_min) ** u)
+        b = 1.0 - a
+        lo, hi = s_min ** b, s_max ** b
+        return _size_code((lo + u * (hi - lo)) ** (1.0 / b))
+    # Truncated lognormal by rejection; each attempt has its own counter.
+    median, sigma = p[2], p[3]
+    for attempt in range(64):
+        u1 = _uniform(gid, k, attempt, STREAM_SIZE, key0, key1)
+        u2 = _uniform(gid, k, attempt, STREAM_SIZE_AUX, key0, key1)
+        z = math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+        s = median * math.exp(sigma * z)
+        if s_min <= s <= s_max:
+            return _size_code(s)
+    return _size_code(median)
+
+
+@numba.njit(cache=True)
+def fill_columns(cells, counts, columns, gids, n_solid, key0, key1, dist, params):
+    """Fill each listed column (local z, y, x) with n_solid grains."""
+    M = cells.shape[3]
+    keys = np.empty(M, dtype=np.uint64)
+    for c in range(columns.shape[0]):
+        z, y, x = columns[c, 0], columns[c, 1], columns[c, 2]
+        gid = np.uint64(gids[c])
+        col = cells[z, y, x]
+        col[:] = 0
+        if n_solid == M:
+            chosen = np.arange(M)
+        else:
+            hi = (gid >> np.uint64(32)) << np.uint64(16)
+            for b in range((M + 3) // 4):
+                w = philox4x32(gid & _MASK32, hi | np.uint64(b), 0,
+                               np.uint64(STREAM_FILL << 24), key0, key1)
+                for j in range(4):
+                    k = 4 * b + j
+                    if k < M:
+                        # Key in the high bits, k in the low bits: distinct keys.
+                        keys[k] = (w[j] << np.uint64(20)) | np.uint64(k)
+            chosen = np.argsort(keys)[:n_solid]
+        for k in chosen:
+            col[k] = _draw_size(gid, k, key0, key1, dist, params)
+        counts[z, y, x] = n_solid
+
+
+def distribution_params(grains):
+    kind = grains["distribution"]
+    if kind == "mono":
+        p = [float(encode(grains["size"]))]
+    elif kind == "bidisperse":
+        c = encode(grains["sizes"])
+        p = [grains["fractions"][0], float(c[0]), float(c[1])]
+    elif kind in ("uniform", "powerlaw"):
+        p = [grains["s_min"], grains["s_max"], grains["exponent"]]
+    else:
+        p = [grains["s_min"], grains["s_max"], grains["median"], grains["sigma"]]
+    return DIST_CODES[kind], np.array(p + [0.0] * (4 - len(p)), dtype=np.float64)
+
+
+def fill_initial(cells, counts, decomp, scene, key):
+    """Write the scene's initial condition into the owned part of the block."""
+    _, ny, nx = scene.shape
+    M = scene.M
+    owned = decomp.owned
+    cells[...] = 0
+    counts[...] = 0
+    for xr, yr, nu, grains in scene.regions:
+        x0, x1 = cells_in(xr, nx)
+        y0, y1 = cells_in(yr, ny)
+        # Intersect with the owned block (global indices), then to local.
+        gx = np.arange(max(x0, decomp.offset[2]), min(x1, decomp.offset[2] + decomp.local_shape[2]))
+        gy = np.arange(max(y0, decomp.offset[1]), min(y1, decomp.offset[1] + decomp.local_shape[1]))
+        if gx.size == 0 or gy.size == 0:
+            continue
+        GY, GX = np.meshgrid(gy, gx, indexing="ij")
+        GY, GX = GY.ravel(), GX.ravel()
+        columns = np.stack([np.full_like(GX, owned[0, 0]),
+                            GY - decomp.offset[1] + owned[1, 0],
+                            GX - decomp.offset[2] + owned[2, 0]], axis=1).astype(np.int64)
+        gids = (GY.astype(np.uint64) * np.uint64(nx) + GX.astype(np.uint64))
+        dist, params = distribution_params(grains)
+        n_solid = int(round(nu * M))
+        fill_columns(cells, counts, columns, gids, n_solid, key[0], key[1], dist, params)

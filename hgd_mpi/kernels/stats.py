@@ -1,0 +1,34 @@
+"""Column statistics of the owned block."""
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def column_stats(cells, owned, size_of_code, inv_size_of_code):
+    """Per owned column: solid count (int32), arithmetic mean size and
+    harmonic mean size (float64, NaN for an empty column)."""
+    nz = owned[0, 1] - owned[0, 0]
+    ny = owned[1, 1] - owned[1, 0]
+    nx = owned[2, 1] - owned[2, 0]
+    M = cells.shape[3]
+    count = np.zeros((nz, ny, nx), dtype=np.int32)
+    mean = np.full((nz, ny, nx), np.nan)
+    harmonic = np.full((nz, ny, nx), np.nan)
+    for z in range(nz):
+        for y in range(ny):
+            for x in range(nx):
+                col = cells[owned[0, 0] + z, owned[1, 0] + y, owned[2, 0] + x]
+                n = 0
+                s = 0.0
+                inv = 0.0
+                for k in range(M):
+                    c = col[k]
+                    if c != 0:
+                        n += 1
+                        s += size_of_code[c]
+                        inv += inv_size_of_code[c]
+                count[z, y, x] = n
+                if n:
+                    mean[z, y, x] = s / n
+                    harmonic[z, y, x] = n / inv
+    return count, mean, harmonic

@@ -1,0 +1,232 @@
+"""Void migration (SPEC section 2) on disjoint pairs of columns (SPEC 4).
+
+One call performs one sub-step: every pair (c, c+1) along ``axis`` whose
+lower/left global index c has the sub-step's parity.  Pairs are disjoint, so
+each pair's decisions depend only on its two columns at the start of the
+sub-step and on counter-based random numbers; the order in which pairs are
+visited, and the rank that visits them, cannot change the result.
+
+Within one pair the probabilities use the columns' statistics at the start
+of the sub-step.  The gates (nu_cs, and the angle-of-repose gradient for
+sideways moves) are re-checked after every accepted move, so a pair never
+overshoots a gate: a column never exceeds ceil(nu_cs*M) grains by motion.
+Because the gates can cut a pair's moves short, the k cells are visited
+from a random start (drawn from the counter RNG) so that no k-layer is
+favoured.
+
+Random numbers: for cell k of a pair with lower-cell global linear index g,
+word (k mod 4) of philox4x32_10(key=seed, counter=(g mod 2**32,
+k//4 | (g >> 32) << 16, step, stream<<24 | substep)).  A move happens when
+that 32-bit word is below floor(P * 2**32): an integer comparison, identical
+wherever the pair is computed.
+"""
+import numba
+import numpy as np
+
+from ..rng import STREAM_MOVE, STREAM_ORDER, philox4x32
+
+_MASK32 = np.uint64(0xFFFFFFFF)
+_TWO32 = 4294967296.0
+
+
+@numba.njit(inline="always", cache=True)
+def _column_pair(axis, lo, other0, other1):
+    """Local (z, y, x) of the lower/left cell of a pair along axis, given its
+    index lo along the axis and its indices along the other two axes (in
+    z, y, x order with axis removed)."""
+    if axis == 0:
+        return lo, other0, other1
+    elif axis == 1:
+        return other0, lo, other1
+    return other0, other1, lo
+
+
+@numba.njit(inline="always", cache=True)
+def _global_linear(gz, gy, gx, gshape):
+    return (np.uint64(gz) * np.uint64(gshape[1]) + np.uint64(gy)) * np.uint64(gshape[2]) + np.uint64(gx)
+
+
+@numba.njit(inline="always", cache=True)
+def _word(words, k):
+    j = k & 3
+    if j == 0:
+        return words[0]
+    elif j == 1:
+        return words[1]
+    elif j == 2:
+        return words[2]
+    return words[3]
+
+
+@numba.njit(cache=True)
+def _vertical_pair(lower, upper, n_low, n_up, M, gid, key0, key1, step, c3,
+                   order_c3, cap, adv_scale, exponent, pow_neg_e, inv_size, words):
+    """Voids in `lower` swap with grains above them in `upper`.  Returns the
+    number of moves."""
+    inv_sum = 0.0
+    for k in range(M):
+        inv_sum += inv_size[upper[k]]
+    harmonic_mean = n_up / inv_sum
+    # P(k) = (u dt/dy) (s_h / s_k)^e, scaled by 2**32 for the integer draw.
+    a = adv_scale * harmonic_mean ** exponent * _TWO32
+    c0 = gid & _MASK32
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+    start = np.int64(o0 % np.uint64(M))
+    moves = 0
+    filled = n_low
+    block = np.int64(-1)
+    for t in range(M):
+        k = start + t
+        if k >= M:
+            k -= M
+        code = upper[k]
+        if lower[k] == 0 and code != 0:
+            b = k >> 2
+            if b != block:
+                w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
+                words[0] = w0
+                words[1] = w1
+                words[2] = w2
+                words[3] = w3
+                block = b
+            if _word(words, k) < np.uint64(a * pow_neg_e[code]):
+                lower[k] = code
+                upper[k] = 0
+                moves += 1
+                filled += 1
+                if filled >= cap:
+                    break
+    return moves
+
+
+@numba.njit(cache=True)
+def vertical_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape,
+                     key0, key1, step, substep, cap, adv_scale, exponent,
+                     pow_neg_e, inv_size):
+    """Advection of voids upwards across the pairs (pair_lo[p], pair_lo[p]+1)
+    along y.  pair_lo are local y indices, pair_gid the global y index of the
+    lower cell.  cap = ceil(nu_cs*M): a column holding cap grains or more
+    receives none.  Returns the number of moves (owned lower cells only)."""
+    M = cells.shape[3]
+    c3 = np.uint64((STREAM_MOVE << 24) | substep)
+    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    words = np.empty(4, dtype=np.uint64)
+    total = 0
+    for p in range(pair_lo.shape[0]):
+        lj = pair_lo[p]
+        gy = pair_gid[p]
+        for lz in range(owned[0, 0], owned[0, 1]):
+            gz = offset[0] + lz - owned[0, 0]
+            for lx in range(owned[2, 0], owned[2, 1]):
+                n_low = counts[lz, lj, lx]
+                n_up = counts[lz, lj + 1, lx]
+                if n_low >= cap or n_up == 0 or n_low == M:
+                    continue
+                gx = offset[2] + lx - owned[2, 0]
+                gid = _global_linear(gz, gy, gx, gshape)
+                moved = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx],
+                                       n_low, n_up, M, gid, key0, key1, step, c3,
+                                       order_c3, cap, adv_scale, exponent,
+                                       pow_neg_e, inv_size, words)
+                if moved:
+                    counts[lz, lj, lx] += moved
+                    counts[lz, lj + 1, lx] -= moved
+                    total += moved
+    return total
+
+
+@numba.njit(cache=True)
+def _lateral_pair(donor, receiver, n_don, n_rec, M, gid, key0, key1, step, c3,
+                  order_c3, cap, grad_lim, lat_threshold, words):
+    """Grains of `donor` move sideways into voids of `receiver` while the
+    receiver stays below the cap and the donor keeps more than grad_lim
+    grains more than the receiver.  Returns the number of moves."""
+    c0 = gid & _MASK32
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+    start = np.int64(o0 % np.uint64(M))
+    moves = 0
+    block = np.int64(-1)
+    for t in range(M):
+        k = start + t
+        if k >= M:
+            k -= M
+        code = donor[k]
+        if receiver[k] == 0 and code != 0:
+            b = k >> 2
+            if b != block:
+                w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
+                words[0] = w0
+                words[1] = w1
+                words[2] = w2
+                words[3] = w3
+                block = b
+            if _word(words, k) < lat_threshold[code]:
+                receiver[k] = code
+                donor[k] = 0
+                moves += 1
+                n_rec += 1
+                n_don -= 1
+                if n_rec >= cap or n_don - n_rec <= grad_lim:
+                    break
+    return moves
+
+
+@numba.njit(cache=True)
+def lateral_substep(cells, counts, axis, pair_lo, pair_gid, owned, offset, gshape,
+                    key0, key1, step, substep, cap, grad_lim, lat_threshold):
+    """Sideways diffusion across pairs (pair_lo[p], pair_lo[p]+1) along axis
+    (0 = z or 2 = x).  A grain moves from the fuller column into a void of the
+    emptier one if the emptier holds fewer than cap grains and the fuller
+    holds more than grad_lim grains more (grad_lim = floor(dnu_lim*M)).
+    lat_threshold[code] = floor(P_lat(size) * 2**32).  Returns the moves."""
+    M = cells.shape[3]
+    c3 = np.uint64((STREAM_MOVE << 24) | substep)
+    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    words = np.empty(4, dtype=np.uint64)
+    # The two axes that are not `axis`, in (z, y, x) order.
+    a0 = 1 if axis == 0 else 0
+    a1 = 1 if axis == 2 else 2
+    total = 0
+    for p in range(pair_lo.shape[0]):
+        lo = pair_lo[p]
+        for i0 in range(owned[a0, 0], owned[a0, 1]):
+            for i1 in range(owned[a1, 0], owned[a1, 1]):
+                z, y, x = _column_pair(axis, lo, i0, i1)
+                if axis == 0:
+                    z2, y2, x2 = z + 1, y, x
+                else:
+                    z2, y2, x2 = z, y, x + 1
+                n_a = counts[z, y, x]
+                n_b = counts[z2, y2, x2]
+                if n_a > n_b:
+                    if n_b >= cap or n_a - n_b <= grad_lim:
+                        continue
+                elif n_b > n_a:
+                    if n_a >= cap or n_b - n_a <= grad_lim:
+                        continue
+                else:
+                    continue
+                gz = offset[0] + z - owned[0, 0]
+                gy = offset[1] + y - owned[1, 0]
+                gx = offset[2] + x - owned[2, 0]
+                if axis == 0:
+                    gz = pair_gid[p]
+                else:
+                    gx = pair_gid[p]
+                gid = _global_linear(gz, gy, gx, gshape)
+                if n_a > n_b:
+                    moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b,
+                                          M, gid, key0, key1, step, c3, order_c3, cap,
+                                          grad_lim, lat_threshold, words)
+                    counts[z, y, x] -= moved
+                    counts[z2, y2, x2] += moved
+                else:
+                    moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], n_b, n_a,
+                                          M, gid, key0, key1, step, c3, order_c3, cap,
+                                          grad_lim, lat_threshold, words)
+                    counts[z2, y2, x2] -= moved
+                    counts[z, y, x] += moved
+                total += moved
+    return total

@@ -1,0 +1,198 @@
+"""The time loop on one rank's block: sub-steps, halo exchanges, outlet,
+and gathering global fields.
+
+A step is the fixed sequence of sub-steps
+    0: y pairs with even lower index   1: y pairs, odd
+    2: x pairs, even                   3: x pairs, odd      (2-D only)
+each preceded by a halo exchange on the sides where a pair of that
+sub-step straddles the block boundary.  After the sub-steps the outlet
+cells are emptied.  Nothing else is communicated during a step.
+"""
+import math
+
+import numpy as np
+from mpi4py import MPI
+
+from . import sizes as size_codes
+from .config import cells_in, load_scene
+from .decomposition import CartesianDecomposition, exchange_axis
+from .initial import fill_initial
+from .kernels.outlet import drain
+from .kernels.stats import column_stats
+from .kernels.void_migration import lateral_substep, vertical_substep
+from .rng import seed_key
+
+Y_AXIS, X_AXIS = 1, 2
+
+
+def smallest_count_at_or_above(fraction, M):
+    """Smallest integer n with n / M >= fraction (exact, not float ceil)."""
+    n = max(0, math.ceil(fraction * M) - 1)
+    while n / M < fraction:
+        n += 1
+    return n
+
+
+def largest_count_at_or_below(fraction, M):
+    """Largest integer n with n / M <= fraction."""
+    n = math.floor(fraction * M) + 1
+    while n / M > fraction:
+        n -= 1
+    return n
+
+
+class Simulation:
+    """One scene on the ranks of `comm`.  Every method is collective."""
+
+    def __init__(self, scene, comm=None, grid=None):
+        self.scene = load_scene(scene)
+        sc = self.scene
+        comm = MPI.COMM_WORLD if comm is None else comm
+        self.decomp = CartesianDecomposition(comm, sc.shape, sc.periodic, grid or sc.grid)
+        d = self.decomp
+        self.M = sc.M
+        self.key = seed_key(sc.seed)
+        self.cells = np.zeros(d.padded_shape + (self.M,), dtype=np.uint16)
+        self.counts = np.zeros(d.padded_shape, dtype=np.int32)
+        fill_initial(self.cells, self.counts, d, sc, self.key)
+        self._build_tables()
+        self._build_schedule()
+        self._build_outlet()
+        self.step_index = 0
+        self.outflow_local = 0
+        self.initial_grains = self.total_grains()
+
+    # ---------------------------------------------------------- set-up
+    def _build_tables(self):
+        sc, phy = self.scene, self.scene.data["physics"]
+        dx = sc.data["domain"]["cell_size"]
+        size = size_codes.size_table()
+        self.size_of_code = size
+        self.inv_size_of_code = size_codes.inverse_size_table()
+        e = phy["segregation_exponent"]
+        self.exponent = float(e)
+        self.pow_neg_e = np.zeros_like(size)
+        self.pow_neg_e[1:] = size[1:] ** (-e)
+        self.adv_scale = sc.u * sc.dt / dx          # P_up = adv_scale (s_h / s)^e
+        # floor(P_lat * 2**32) for the codes of the scene's size range (no
+        # other code can occur); the draw is an integer comparison.
+        lo, hi = (int(c) for c in size_codes.encode([sc.s_min, sc.s_max]))
+        p_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[lo:hi + 1]
+        self.lat_threshold = np.zeros(size.shape, dtype=np.uint64)
+        self.lat_threshold[lo:hi + 1] = np.floor(p_lat * 4294967296.0).astype(np.uint64)
+        self.cap = smallest_count_at_or_above(phy["nu_cs"], self.M)
+        mu = math.tan(math.radians(phy["repose_angle"]))
+        self.dnu_lim = phy["nu_cs"] * mu / (1.0 + mu)
+        self.grad_lim = largest_count_at_or_below(self.dnu_lim, self.M)
+
+    def _build_schedule(self):
+        d = self.decomp
+        self.schedule = []
+        axes = [Y_AXIS] + ([X_AXIS] if self.scene.shape[2] > 1 else [])
+        for n_axis, axis in enumerate(axes):
+            for parity in (0, 1):
+                lo, gid, need_low, need_high = d.pairs(axis, parity)
+                self.schedule.append((axis, 2 * n_axis + parity, lo, gid, need_low, need_high))
+        self.owned = d.owned
+        self.offset = np.array(d.offset, dtype=np.int64)
+        self.gshape = np.array(d.shape, dtype=np.int64)
+
+    def _build_outlet(self):
+        d = self.decomp
+        self.outlet_columns = np.empty((0, 3), dtype=np.int64)
+        if not self.scene.has_outlet:
+            return
+        (y0, y1), (x0, x1) = self.scene.outlet_cells
+        cols = []
+        for gy in range(max(y0, d.offset[1]), min(y1, d.offset[1] + d.local_shape[1])):
+            for gx in range(max(x0, d.offset[2]), min(x1, d.offset[2] + d.local_shape[2])):
+                cols.append((self.owned[0, 0], gy - d.offset[1] + self.owned[1, 0],
+                             gx - d.offset[2] + self.owned[2, 0]))
+        if cols:
+            self.outlet_columns = np.array(cols, dtype=np.int64)
+
+    # ---------------------------------------------------------- stepping
+    def _refresh_halo(self, axis, low, high):
+        for index in exchange_axis(self.cells, self.decomp, axis, low, high):
+            sl = [slice(None)] * 3
+            sl[axis] = index
+            sl = tuple(sl)
+            self.counts[sl] = np.count_nonzero(self.cells[sl], axis=-1)
+
+    def step(self, n=1):
+        """Advance n time steps."""
+        k0, k1 = self.key
+        for _ in range(n):
+            step = np.uint64(self.step_index)
+            for axis, substep, lo, gid, need_low, need_high in self.schedule:
+                self._refresh_halo(axis, need_low, need_high)
+                if lo.size == 0:
+                    continue
+                if axis == Y_AXIS:
+                    vertical_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
+                                     self.gshape, k0, k1, step, substep, self.cap,
+                                     self.adv_scale, self.exponent, self.pow_neg_e,
+                                     self.inv_size_of_code)
+                else:
+                    lateral_substep(self.cells, self.counts, axis, lo, gid, self.owned,
+                                    self.offset, self.gshape, k0, k1, step, substep, self.cap,
+                                    self.grad_lim, self.lat_threshold)
+            if self.outlet_columns.shape[0]:
+                self.outflow_local += drain(self.cells, self.counts, self.outlet_columns)
+            self.step_index += 1
+
+    @property
+    def time(self):
+        return self.step_index * self.scene.dt
+
+    # ---------------------------------------------------------- global views
+    def owned_cells(self):
+        """The owned block, (nz, ny, nx, M) uint16 (a view)."""
+        return self.cells[self.decomp.owned_slices()]
+
+    def total_grains(self):
+        """Solid cells in the whole domain (an exact integer, any rank count)."""
+        local = int(self.counts[self.decomp.owned_slices()].sum(dtype=np.int64))
+        return self.decomp.allreduce_sum(local)
+
+    def outflow(self):
+        """Grains removed by the outlet so far, over all ranks."""
+        return self.decomp.allreduce_sum(int(self.outflow_local))
+
+    def diagnostics(self):
+        """Integer diagnostics, identical for any decomposition."""
+        return {"step": self.step_index, "grains": self.total_grains(), "outflow": self.outflow()}
+
+    def _gather(self, block, root):
+        d = self.decomp
+        parts = d.comm.gather((d.global_slices(), np.ascontiguousarray(block)), root=root)
+        if d.rank != root:
+            return None
+        out = np.empty(tuple(d.shape) + block.shape[3:], dtype=block.dtype)
+        for slices, part in parts:
+            out[slices] = part
+        return out
+
+    def gather(self, root=0, everywhere=False):
+        """The global lattice (nz, ny, nx, M) uint16 on `root` (None elsewhere),
+        or on every rank with everywhere=True."""
+        out = self._gather(self.owned_cells(), root)
+        return self.decomp.comm.bcast(out, root=root) if everywhere else out
+
+    def local_fields(self):
+        """(nu, mean size, harmonic mean size) of the owned columns."""
+        count, mean, harmonic = column_stats(self.cells, self.owned, self.size_of_code,
+                                             self.inv_size_of_code)
+        return count / self.M, mean, harmonic
+
+    def fields(self, root=0, everywhere=False):
+        """Global solid fraction, mean and harmonic mean size, each (nz, ny, nx)
+        float64, on root (or everywhere)."""
+        nu, mean, harmonic = self.local_fields()
+        stacked = np.stack([nu, mean, harmonic], axis=-1)
+        out = self._gather(stacked, root)
+        if everywhere:
+            out = self.decomp.comm.bcast(out, root=root)
+        if out is None:
+            return None
+        return {"nu": out[..., 0], "mean_size": out[..., 1], "harmonic_size": out[..., 2]}
