@@ -27,6 +27,8 @@ def _parser():
     c.add_argument("scene")
     sub.add_parser("keys", help="print the table of scene keys (markdown)")
     sub.add_parser("scenes", help="list the shipped scenes")
+    sub.add_parser("warmup", help="compile and cache every Numba kernel (run once, on one process, "
+                                  "before a parallel job)")
     return p
 
 
@@ -62,6 +64,12 @@ def main(argv=None):
     if args.command == "scenes":
         from .scenes import shipped_scenes
         print("\n".join(shipped_scenes()))
+        return 0
+
+    if args.command == "warmup":
+        from .warmup import warm_kernels
+        seconds = warm_kernels()
+        print(f"hgd-mpi: kernels compiled and cached in {seconds:.1f} s")
         return 0
 
     from mpi4py import MPI

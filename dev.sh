@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The two commands of README.md.  Both first set up whatever is missing
+# (Debian packages, the cached Python environment, this checkout).
+#
+#   ./dev.sh run    run the default scene (bidisperse column collapse) on 2 ranks
+#   ./dev.sh test   run the whole test suite, serial and under mpirun
+set -uo pipefail
+cd "$(dirname "$0")"
+source scripts/env.sh || { echo "set-up failed" >&2; exit 1; }
+set -uo pipefail
+
+case "${1:-}" in
+    run)
+        hgd-mpi warmup
+        exec mpirun -n 2 hgd-mpi run collapse --output output/collapse
+        ;;
+    test)
+        hgd-mpi warmup
+        exec python -m pytest "${@:2}"
+        ;;
+    *)
+        echo "usage: ./dev.sh run | test [pytest arguments]" >&2
+        exit 2
+        ;;
+esac
