@@ -1,0 +1,140 @@
+"""The same scene and seed give byte-identical global lattices and
+identical integer diagnostics on any rank count and process grid.
+
+Each scene runs 300 steps (snapshots every 100, all compared) with
+`hgd-mpi run` under mpirun on 1, 2, 3 and 4 ranks and on the grids 4x1,
+2x2 and 1x4.  The scenes keep grains moving across every rank boundary:
+a bidisperse bed below nu_cs (walls), a periodic box, and a draining
+column with an outlet."""
+import numpy as np
+import pytest
+
+from .mpijobs import hgd, mpirun, read_run, write_scene
+
+COMMON = """
+[run]
+steps = 300
+snapshot_every = 100
+seed = 20261213
+plots = false
+progress = false
+"""
+
+SCENES = {
+    "walls": """
+[domain]
+shape = [22, 15]
+M = 24
+[physics]
+nu_cs = 0.55
+repose_angle = 25.0
+alpha = 3.0
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.002]
+fractions = [0.5, 0.5]
+[initial]
+kind = "layers"
+[[initial.layers]]
+y = [0.0, 0.5]
+nu = 0.45
+[[initial.layers]]
+y = [0.5, 1.0]
+nu = 0.8
+""",
+    "periodic": """
+[domain]
+shape = [20, 14]
+M = 20
+boundary_x = "periodic"
+boundary_y = "periodic"
+[physics]
+nu_cs = 0.7
+repose_angle = 10.0
+segregation_exponent = 1.5
+P_stab = 0.8
+[grains]
+distribution = "lognormal"
+s_min = 0.0005
+s_max = 0.004
+median = 0.001
+sigma = 0.5
+[initial]
+kind = "column"
+x = [0.2, 0.7]
+y = [0.1, 0.9]
+nu = 0.9
+""",
+    "outlet": """
+[domain]
+shape = [21, 17]
+M = 30
+[physics]
+nu_cs = 0.6
+repose_angle = 30.0
+alpha = 4.0
+[grains]
+distribution = "powerlaw"
+s_min = 0.001
+s_max = 0.003
+exponent = 2.0
+[initial]
+kind = "filled"
+nu = 0.6
+[outlet]
+x = [0.4, 0.6]
+y = [0.0, 0.05]
+""",
+}
+
+RUNS = [(1, None), (2, None), (3, None), (4, None), (4, "4x1"), (4, "2x2"), (4, "1x4")]
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_byte_identical_on_any_rank_count_and_grid(name, tmp_path):
+    scene = write_scene(tmp_path / f"{name}.toml", SCENES[name] + COMMON)
+    results = {}
+    for ranks, grid in RUNS:
+        out = tmp_path / f"out_{ranks}_{grid}"
+        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
+        r = mpirun(ranks, args)
+        assert r.returncode == 0, r.stderr[-3000:]
+        results[(ranks, grid)] = read_run(out)
+    ref = results[(1, None)]
+    assert ref["lattice"].shape[0] == 4
+    # The state must actually change, or the comparison proves nothing.
+    assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
+    if name == "outlet":
+        assert ref["outflow"][-1] > 0
+    for key, res in results.items():
+        for field in ("lattice", "step", "grains", "outflow"):
+            assert res[field].dtype == ref[field].dtype
+            assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"
+
+
+def test_one_dimensional_scene_on_1_2_3_ranks(tmp_path):
+    scene = write_scene(tmp_path / "column.toml", """
+[domain]
+shape = [37]
+M = 50
+[physics]
+nu_cs = 0.6
+[grains]
+distribution = "uniform"
+s_min = 0.001
+s_max = 0.004
+[initial]
+kind = "column"
+y = [0.4, 1.0]
+nu = 0.55
+""" + COMMON)
+    runs = []
+    for ranks in (1, 2, 3):
+        out = tmp_path / f"out{ranks}"
+        r = mpirun(ranks, hgd("run", scene, "--output", out))
+        assert r.returncode == 0, r.stderr[-3000:]
+        runs.append(read_run(out))
+    assert not np.array_equal(runs[0]["lattice"][0], runs[0]["lattice"][-1])
+    for res in runs[1:]:
+        assert res["lattice"].tobytes() == runs[0]["lattice"].tobytes()
+        assert res["grains"].tobytes() == runs[0]["grains"].tobytes()
