@@ -10,9 +10,9 @@ Within one pair the probabilities use the columns' statistics at the start
 of the sub-step.  The gates (nu_cs, and the angle-of-repose gradient for
 sideways moves) are re-checked after every accepted move, so a pair never
 overshoots a gate: a column never exceeds ceil(nu_cs*M) grains by motion.
-Because the gates can cut a pair's moves short, the k cells are visited
-from a random start (drawn from the counter RNG) so that no k-layer is
-favoured.
+Because the gates can cut a pair's moves short, the candidate cells (void
+on one side, grain on the other) are then visited from a random cyclic
+start drawn from the counter RNG, so that no k-layer is favoured.
 
 Random numbers: for cell k of a pair with lower-cell global linear index g,
 word (k mod 4) of philox4x32_10(key=seed, counter=(g mod 2**32,
@@ -20,6 +20,8 @@ k//4 | (g >> 32) << 16, step, stream<<24 | substep)).  A move happens when
 that 32-bit word is below floor(P * 2**32): an integer comparison, identical
 wherever the pair is computed.
 """
+from collections import namedtuple
+
 import numba
 import numpy as np
 
@@ -46,57 +48,112 @@ def _global_linear(gz, gy, gx, gshape):
     return (np.uint64(gz) * np.uint64(gshape[1]) + np.uint64(gy)) * np.uint64(gshape[2]) + np.uint64(gx)
 
 
-@numba.njit(inline="always", cache=True)
-def _word(words, k):
-    j = k & 3
-    if j == 0:
-        return words[0]
-    elif j == 1:
-        return words[1]
-    elif j == 2:
-        return words[2]
-    return words[3]
+# Per-pair work arrays, padded to whole blocks of four k; allocated once
+# per sub-step call.
+Scratch = namedtuple("Scratch", ["mask", "cand", "blocks", "rand"])
 
 
 @numba.njit(cache=True)
+def _new_scratch(M):
+    nb = (M + 3) // 4
+    return Scratch(np.zeros(4 * nb, dtype=np.uint8), np.empty(M, dtype=np.int64),
+                   np.empty(nb, dtype=np.int64), np.empty(4 * nb, dtype=np.uint64))
+
+
+@numba.njit(inline="always", cache=True)
+def _candidates(receiver, donor, M, scratch):
+    """Find the k with a void in `receiver` and a grain in `donor`.
+
+    Fills scratch.mask (1 per candidate), scratch.cand (the candidates in
+    increasing k) and scratch.blocks (the blocks of four k that hold one);
+    returns (number of candidates, number of blocks).  Flat loops without
+    a branch per k: a mask pass that vectorises, then two compactions
+    (four times faster than one branchy loop)."""
+    mask, cand, blocks = scratch.mask, scratch.cand, scratch.blocks
+    for k in range(M):
+        mask[k] = (receiver[k] == 0) & (donor[k] != 0)
+    n = 0
+    for k in range(M):
+        cand[n] = k
+        n += mask[k]
+    nb = 0
+    for b in range(blocks.shape[0]):
+        blocks[nb] = b
+        nb += mask[4 * b] | mask[4 * b + 1] | mask[4 * b + 2] | mask[4 * b + 3]
+    return n, nb
+
+
+@numba.njit(inline="always", cache=True)
+def _draw_words(n_blocks, c0, hi, step, c3, key0, key1, scratch):
+    """scratch.rand[k] = the random word of cell k, for each block of four
+    k that holds a candidate.  The evaluations are independent, so they
+    overlap in the pipeline."""
+    blocks, rand = scratch.blocks, scratch.rand
+    for i in range(n_blocks):
+        b = blocks[i]
+        w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
+        j = 4 * b
+        rand[j] = w0
+        rand[j + 1] = w1
+        rand[j + 2] = w2
+        rand[j + 3] = w3
+
+
+@numba.njit(inline="always", cache=True)
+def _start(n_cand, binding, c0, hi, step, order_c3, key0, key1):
+    """Where in the candidate list a pair starts.  The order matters only
+    when a gate can cut the pair's moves short; then it is a random cyclic
+    start, so that no k-layer is favoured."""
+    if not binding:
+        return 0
+    o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+    return np.int64(o0 % np.uint64(n_cand))
+
+
+@numba.njit(inline="always", cache=True)
 def _vertical_pair(lower, upper, n_low, n_up, M, gid, key0, key1, step, c3,
-                   order_c3, cap, adv_scale, exponent, pow_neg_e, inv_size, words):
+                   order_c3, cap, adv_scale, exponent, pow_neg_e, inv_size, scratch):
     """Voids in `lower` swap with grains above them in `upper`.  Returns the
     number of moves."""
-    inv_sum = 0.0
-    for k in range(M):
-        inv_sum += inv_size[upper[k]]
-    harmonic_mean = n_up / inv_sum
+    n_cand, n_blocks = _candidates(lower, upper, M, scratch)
+    if n_cand == 0:
+        return 0
+    # Harmonic mean size of the upper column: four partial sums in a fixed
+    # order (the same bits on every rank, without one long dependency chain).
+    s0 = s1 = s2 = s3 = 0.0
+    k = 0
+    while k + 4 <= M:
+        s0 += inv_size[upper[k]]
+        s1 += inv_size[upper[k + 1]]
+        s2 += inv_size[upper[k + 2]]
+        s3 += inv_size[upper[k + 3]]
+        k += 4
+    while k < M:
+        s0 += inv_size[upper[k]]
+        k += 1
+    harmonic_mean = n_up / ((s0 + s1) + (s2 + s3))
     # P(k) = (u dt/dy) (s_h / s_k)^e, scaled by 2**32 for the integer draw.
     a = adv_scale * harmonic_mean ** exponent * _TWO32
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
-    o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
-    start = np.int64(o0 % np.uint64(M))
+    start = _start(n_cand, n_low + n_cand >= cap, c0, hi, step, order_c3, key0, key1)
+    _draw_words(n_blocks, c0, hi, step, c3, key0, key1, scratch)
+    cand, rand = scratch.cand, scratch.rand
     moves = 0
     filled = n_low
-    block = np.int64(-1)
-    for t in range(M):
-        k = start + t
-        if k >= M:
-            k -= M
+    for t in range(n_cand):
+        i = start + t
+        if i >= n_cand:
+            i -= n_cand
+        k = cand[i]
         code = upper[k]
-        if lower[k] == 0 and code != 0:
-            b = k >> 2
-            if b != block:
-                w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
-                words[0] = w0
-                words[1] = w1
-                words[2] = w2
-                words[3] = w3
-                block = b
-            if _word(words, k) < np.uint64(a * pow_neg_e[code]):
-                lower[k] = code
-                upper[k] = 0
-                moves += 1
-                filled += 1
-                if filled >= cap:
-                    break
+        if rand[k] < np.uint64(a * pow_neg_e[code]):
+            lower[k] = code
+            upper[k] = 0
+            moves += 1
+            filled += 1
+            if filled >= cap:
+                break
     return moves
 
 
@@ -107,12 +164,11 @@ def vertical_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape,
     """Advection of voids upwards across the pairs (pair_lo[p], pair_lo[p]+1)
     along y.  pair_lo are local y indices, pair_gid the global y index of the
     lower cell.  cap = ceil(nu_cs*M): a column holding cap grains or more
-    receives none.  Returns the number of moves (owned lower cells only)."""
+    receives none."""
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
-    words = np.empty(4, dtype=np.uint64)
-    total = 0
+    scratch = _new_scratch(M)
     for p in range(pair_lo.shape[0]):
         lj = pair_lo[p]
         gy = pair_gid[p]
@@ -128,48 +184,42 @@ def vertical_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape,
                 moved = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx],
                                        n_low, n_up, M, gid, key0, key1, step, c3,
                                        order_c3, cap, adv_scale, exponent,
-                                       pow_neg_e, inv_size, words)
+                                       pow_neg_e, inv_size, scratch)
                 if moved:
                     counts[lz, lj, lx] += moved
                     counts[lz, lj + 1, lx] -= moved
-                    total += moved
-    return total
 
 
-@numba.njit(cache=True)
+@numba.njit(inline="always", cache=True)
 def _lateral_pair(donor, receiver, n_don, n_rec, M, gid, key0, key1, step, c3,
-                  order_c3, cap, grad_lim, lat_threshold, words):
+                  order_c3, cap, grad_lim, lat_threshold, scratch):
     """Grains of `donor` move sideways into voids of `receiver` while the
     receiver stays below the cap and the donor keeps more than grad_lim
     grains more than the receiver.  Returns the number of moves."""
+    n_cand, n_blocks = _candidates(receiver, donor, M, scratch)
+    if n_cand == 0:
+        return 0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
-    o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
-    start = np.int64(o0 % np.uint64(M))
+    binding = n_rec + n_cand >= cap or n_don - n_rec - 2 * n_cand <= grad_lim
+    start = _start(n_cand, binding, c0, hi, step, order_c3, key0, key1)
+    _draw_words(n_blocks, c0, hi, step, c3, key0, key1, scratch)
+    cand, rand = scratch.cand, scratch.rand
     moves = 0
-    block = np.int64(-1)
-    for t in range(M):
-        k = start + t
-        if k >= M:
-            k -= M
+    for t in range(n_cand):
+        i = start + t
+        if i >= n_cand:
+            i -= n_cand
+        k = cand[i]
         code = donor[k]
-        if receiver[k] == 0 and code != 0:
-            b = k >> 2
-            if b != block:
-                w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
-                words[0] = w0
-                words[1] = w1
-                words[2] = w2
-                words[3] = w3
-                block = b
-            if _word(words, k) < lat_threshold[code]:
-                receiver[k] = code
-                donor[k] = 0
-                moves += 1
-                n_rec += 1
-                n_don -= 1
-                if n_rec >= cap or n_don - n_rec <= grad_lim:
-                    break
+        if rand[k] < lat_threshold[code]:
+            receiver[k] = code
+            donor[k] = 0
+            moves += 1
+            n_rec += 1
+            n_don -= 1
+            if n_rec >= cap or n_don - n_rec <= grad_lim:
+                break
     return moves
 
 
@@ -180,15 +230,14 @@ def lateral_substep(cells, counts, axis, pair_lo, pair_gid, owned, offset, gshap
     (0 = z or 2 = x).  A grain moves from the fuller column into a void of the
     emptier one if the emptier holds fewer than cap grains and the fuller
     holds more than grad_lim grains more (grad_lim = floor(dnu_lim*M)).
-    lat_threshold[code] = floor(P_lat(size) * 2**32).  Returns the moves."""
+    lat_threshold[code] = floor(P_lat(size) * 2**32)."""
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
-    words = np.empty(4, dtype=np.uint64)
+    scratch = _new_scratch(M)
     # The two axes that are not `axis`, in (z, y, x) order.
     a0 = 1 if axis == 0 else 0
     a1 = 1 if axis == 2 else 2
-    total = 0
     for p in range(pair_lo.shape[0]):
         lo = pair_lo[p]
         for i0 in range(owned[a0, 0], owned[a0, 1]):
@@ -200,6 +249,7 @@ def lateral_substep(cells, counts, axis, pair_lo, pair_gid, owned, offset, gshap
                     z2, y2, x2 = z, y, x + 1
                 n_a = counts[z, y, x]
                 n_b = counts[z2, y2, x2]
+                # The fuller column donates; equal columns never exchange.
                 if n_a > n_b:
                     if n_b >= cap or n_a - n_b <= grad_lim:
                         continue
@@ -219,14 +269,12 @@ def lateral_substep(cells, counts, axis, pair_lo, pair_gid, owned, offset, gshap
                 if n_a > n_b:
                     moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b,
                                           M, gid, key0, key1, step, c3, order_c3, cap,
-                                          grad_lim, lat_threshold, words)
+                                          grad_lim, lat_threshold, scratch)
                     counts[z, y, x] -= moved
                     counts[z2, y2, x2] += moved
                 else:
                     moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], n_b, n_a,
                                           M, gid, key0, key1, step, c3, order_c3, cap,
-                                          grad_lim, lat_threshold, words)
+                                          grad_lim, lat_threshold, scratch)
                     counts[z2, y2, x2] -= moved
                     counts[z, y, x] += moved
-                total += moved
-    return total
