@@ -34,12 +34,13 @@ class Key:
     choices: tuple = ()
     length: tuple = ()     # allowed list lengths
     required: bool = False
+    default_text: str = "" # how the README shows a default that is None
 
     def range_text(self):
         if self.kind == "choice":
-            return " | ".join(f'"{c}"' for c in self.choices)
+            return ", ".join(f'"{c}"' for c in self.choices)
         if self.kind == "bool":
-            return "true | false"
+            return "true, false"
         if self.kind == "str":
             return "any path"
         if self.lo is None and self.hi is None:
@@ -56,6 +57,8 @@ class Key:
 
 
 def _fmt(x):
+    if isinstance(x, int):
+        return str(x)
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
@@ -90,8 +93,8 @@ SCHEMA = {
     },
     "physics": {
         "g": Key("float", 9.81, "m/s^2", "gravity", lo=0.0, lo_open=True, hi=1e6),
-        "u": Key("float", None, "m/s", "velocity scale; default sqrt(g * cell_size)",
-                 lo=0.0, lo_open=True, hi=1e6),
+        "u": Key("float", None, "m/s", "velocity scale of advection and diffusion",
+                 lo=0.0, lo_open=True, hi=1e6, default_text="sqrt(g * cell_size)"),
         "alpha": Key("float", 1.0, "", "diffusivity D = alpha * u * s (sideways void motion)", lo=0.0, hi=1e6),
         "nu_cs": Key("float", 0.5, "", "critical solid fraction: no grain moves into a column at or above it",
                      lo=0.0, lo_open=True, hi=1.0),
@@ -100,7 +103,7 @@ SCHEMA = {
         "P_stab": Key("float", 0.5, "", "dt is the largest value with max P_up + 2 max P_lat <= P_stab",
                       lo=0.0, lo_open=True, hi=1.0),
         "dt": Key("float", None, "s", "explicit time step (instead of P_stab); an error if it needs P > 1",
-                  lo=0.0, lo_open=True, hi=1e9),
+                  lo=0.0, lo_open=True, hi=1e9, default_text="from P_stab"),
     },
     "grains": GRAIN_KEYS,
     "initial": {
@@ -116,9 +119,9 @@ SCHEMA = {
     },
     "outlet": {
         "x": Key("range", None, "fraction of width", "grains whose cell centre lies in this x range ...",
-                 length=(2,), **_FRACTION),
+                 length=(2,), default_text="no outlet", **_FRACTION),
         "y": Key("range", None, "fraction of height", "... and this y range are removed after each step "
-                 "and counted", length=(2,), **_FRACTION),
+                 "and counted", length=(2,), default_text="no outlet", **_FRACTION),
     },
     "run": {
         "steps": Key("int", 1000, "steps", "number of time steps", lo=0, hi=2**32 - 1),
@@ -130,8 +133,8 @@ SCHEMA = {
         "progress": Key("bool", True, "", "progress bar on rank 0"),
     },
     "decomposition": {
-        "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D); default: automatic",
-                    lo=1, hi=2**31 - 1, length=(1, 2)),
+        "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D)",
+                    lo=1, hi=2**31 - 1, length=(1, 2), default_text="fewest halo columns"),
     },
 }
 

@@ -6,7 +6,7 @@ def keys_markdown():
     lines = ["| key | unit | default | valid range | meaning |", "| --- | --- | --- | --- | --- |"]
     for section, keys in SCHEMA.items():
         for name, spec in keys.items():
-            default = "required" if spec.required else ("(derived)" if spec.default is None else
+            default = "required" if spec.required else (spec.default_text if spec.default is None else
                                                           repr(spec.default).replace("'", '"'))
             if isinstance(spec.default, bool):
                 default = str(spec.default).lower()
