@@ -86,6 +86,13 @@ def main(argv=None):
                 print(f"{scene.source}: ok; dt = {scene.dt:.6g} s, max P_up = {scene.max_p_up:.4g}, "
                       f"max P_lat = {scene.max_p_lat:.4g}, {scene.cells} lattice cells")
             return 0
+        if comm.Get_size() > 1:
+            # Rank 0 compiles (or loads) the kernels first, so that the ranks
+            # do not all compile at once and race on Numba's disk cache.
+            if rank == 0:
+                from .warmup import warm_kernels
+                warm_kernels()
+            comm.Barrier()
         changes = _overrides(args)
         if changes:
             scene = scene.with_changes(**changes)

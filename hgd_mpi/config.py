@@ -401,7 +401,8 @@ def load_scene(source):
     if isinstance(source, dict):
         return Scene(source, "scene")
     path = Path(source)
-    if "\n" not in str(source) and path.suffix == ".toml":
+    # One line without "=" cannot be a TOML scene: it is a file name.
+    if "\n" not in str(source) and (path.suffix == ".toml" or "=" not in str(source)):
         try:
             text = path.read_text()
         except OSError as exc:

@@ -125,3 +125,8 @@ def test_scene_round_trips_through_toml():
                outlet={"x": [0.4, 0.6], "y": [0.0, 0.1]})
     again = load_scene(sc.to_toml())
     assert again.data == sc.data
+
+
+def test_a_missing_file_without_toml_suffix_is_reported_as_a_file(tmp_path):
+    with pytest.raises(SceneError, match="cannot read scene file"):
+        load_scene(str(tmp_path / "no_such_scene"))
