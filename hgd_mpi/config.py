@@ -100,10 +100,41 @@ SCHEMA = {
                      lo=0.0, lo_open=True, hi=1.0),
         "repose_angle": Key("float", 30.0, "degrees", "imposed angle of repose phi", lo=0.0, hi=90.0, hi_open=True),
         "segregation_exponent": Key("float", 1.0, "", "e in P_up = (u dt/dy) (s_h/s)^e", lo=0.0, hi=10.0),
-        "P_stab": Key("float", 0.5, "", "dt is the largest value with max P_up + 2 max P_lat <= P_stab",
+        "P_stab": Key("float", 0.5, "", "dt is the largest value keeping every move probability "
+                      "<= P_stab (max P_up + 2 max P_lat, and max P_seg + P_mix)",
                       lo=0.0, lo_open=True, hi=1.0),
         "dt": Key("float", None, "s", "explicit time step (instead of P_stab); an error if it needs P > 1",
                   lo=0.0, lo_open=True, hi=1e9, default_text="from P_stab"),
+        "void_migration": Key("bool", True, "", "run void migration (advection, diffusion, gates); "
+                              "false for scenes with prescribed kinematics only"),
+    },
+    "kinematics": {
+        "profile": Key("choice", "none", "", "prescribed shear-rate profile gamma_dot(y): none, uniform, "
+                       "linear from bottom to top, Bagnold-like gamma_dot * ((H - y)/H)^(1/2), or a table",
+                       choices=("none", "constant", "linear", "bagnold", "table")),
+        "shear_rate": Key("float", 0.0, "1/s", "gamma_dot (constant), its bottom value (linear, bagnold)",
+                          lo=0.0, hi=1e9),
+        "shear_rate_top": Key("float", 0.0, "1/s", "gamma_dot at the top (linear)", lo=0.0, hi=1e9),
+        "table_y": Key("list", [], "fraction of height", "heights of the table points (table)",
+                       lo=0.0, hi=1.0, length=tuple(range(2, 1025))),
+        "table_shear_rate": Key("list", [], "1/s", "gamma_dot at table_y (table; linear in between)",
+                                lo=0.0, hi=1e9, length=tuple(range(2, 1025))),
+        "time": Key("list", [], "s", "times of a piecewise-linear factor on gamma_dot (optional)",
+                    lo=0.0, hi=1e12, length=tuple(range(2, 1025))),
+        "time_factor": Key("list", [], "", "the factor at `time` (held constant after the last)",
+                           lo=0.0, hi=1e6, length=tuple(range(2, 1025))),
+        "density": Key("float", 2650.0, "kg/m^3", "grain density rho_s (lithostatic pressure, inertial number)",
+                       lo=0.0, lo_open=True, hi=1e5),
+    },
+    "segregation": {
+        "S": Key("float", 1e-3, "m", "segregation length: u_seg(s) = S |gamma_dot| (s / s_mean - 1)",
+                 lo=0.0, hi=1e3),
+    },
+    "mixing": {
+        "model": Key("choice", "constant", "", "D constant, D = c |gamma_dot| s_mean^2, or that over sqrt(I)",
+                     choices=("constant", "shear", "shear_inertial")),
+        "D": Key("float", 1e-6, "m^2/s", "diffusivity (constant)", lo=0.0, hi=1e6),
+        "c": Key("float", 0.1, "", "coefficient of the shear models", lo=0.0, hi=1e6),
     },
     "grains": GRAIN_KEYS,
     "initial": {
@@ -263,6 +294,7 @@ class Scene:
         self._check_domain()
         self._check_initial()
         self._check_outlet()
+        self._check_mechanisms(data)
         self._derive_time_step()
 
     # ------------------------------------------------------------ checks
@@ -334,7 +366,33 @@ class Scene:
                                  f"no cell centre")
             self.outlet_cells = (iy, ix)
 
+    def _check_mechanisms(self, data):
+        """A mechanism runs when the scene names it: void migration unless
+        [physics] void_migration = false, the others when their section is
+        present."""
+        where = self.source
+        self.void_migration = self.data["physics"]["void_migration"]
+        self.segregation = "segregation" in data
+        self.mixing = "mixing" in data
+        kin = self.data["kinematics"]
+        if kin["profile"] == "table":
+            if not kin["table_y"] or len(kin["table_y"]) != len(kin["table_shear_rate"]):
+                raise SceneError(f"{where}: [kinematics] profile = \"table\" needs table_y and "
+                                 f"table_shear_rate of the same length (at least 2)")
+            if any(b <= a for a, b in zip(kin["table_y"], kin["table_y"][1:])):
+                raise SceneError(f"{where}: [kinematics] table_y = {kin['table_y']} must increase")
+        if len(kin["time"]) != len(kin["time_factor"]):
+            raise SceneError(f"{where}: [kinematics] time and time_factor must have the same length")
+        if any(b <= a for a, b in zip(kin["time"], kin["time"][1:])):
+            raise SceneError(f"{where}: [kinematics] time = {kin['time']} must increase")
+        needs_shear = self.segregation or (self.mixing and self.data["mixing"]["model"] != "constant")
+        if needs_shear and kin["profile"] == "none":
+            name = "[segregation]" if self.segregation else "[mixing] model = \"" + self.data["mixing"]["model"] + "\""
+            raise SceneError(f"{where}: {name} needs a shear rate: set [kinematics] profile "
+                             f"(\"constant\", \"linear\", \"bagnold\" or \"table\")")
+
     def _derive_time_step(self):
+        from . import kinematics
         dom, phy = self.data["domain"], self.data["physics"]
         dx = dom["cell_size"]
         self.u = phy["u"] if phy["u"] is not None else math.sqrt(phy["g"] * dx)
@@ -342,24 +400,38 @@ class Scene:
         self.s_min = min(r[0] for r in ranges)
         self.s_max = max(r[1] for r in ranges)
         e = phy["segregation_exponent"]
-        # Per unit dt: the largest advection and sideways probabilities the
-        # kernels can compute (s_h <= s_max, s >= s_min).
+        # Per unit dt: the largest probabilities the kernels can compute.
+        # Void migration: s_h <= s_max and s >= s_min.
         up_rate = self.u / dx * (self.s_max / self.s_min) ** e
         lat_rate = phy["alpha"] * self.u * self.s_max / dx ** 2 if self.ndim > 1 else 0.0
-        total_rate = up_rate + 2.0 * lat_rate
+        void_rate = up_rate + 2.0 * lat_rate
+        # Grain-grain pairs: P_seg + P_mix, with (s_b - s_a)/s_mean <= (s_max - s_min)/s_min.
+        ny = self.shape[1]
+        seg_rate = (self.data["segregation"]["S"] * kinematics.max_shear_rate(self.data["kinematics"], ny)
+                    * (self.s_max - self.s_min) / self.s_min / dx) if self.segregation else 0.0
+        mix_rate = (kinematics.max_mixing_rate(self.data["mixing"], self.data["kinematics"], ny, dx,
+                                               phy["g"], self.s_max) if self.mixing else 0.0)
+        grain_rate = seg_rate + mix_rate
+        bounds = []
+        if self.void_migration or grain_rate == 0.0:
+            bounds.append(("max P_up + 2 max P_lat", void_rate))
+        if grain_rate > 0.0:
+            bounds.append(("max P_seg + P_mix", grain_rate))
         if phy["dt"] is not None:
             dt = phy["dt"]
-            p_total = total_rate * dt
-            if p_total > 1.0:
-                raise SceneError(
-                    f"{self.source}: [physics] dt = {dt:g} s needs a move probability of {p_total:.4g} > 1 "
-                    f"(max P_up = {up_rate * dt:.4g}, max P_lat = {lat_rate * dt:.4g}, "
-                    f"max P_up + 2 max P_lat must be <= 1); the largest valid dt is {1.0 / total_rate:.6g} s")
+            for what, rate in bounds:
+                if rate * dt > 1.0:
+                    raise SceneError(
+                        f"{self.source}: [physics] dt = {dt:g} s needs a move probability of "
+                        f"{rate * dt:.4g} > 1 ({what} must be <= 1); the largest valid dt is "
+                        f"{1.0 / max(r for _, r in bounds):.6g} s")
         else:
-            dt = phy["P_stab"] / total_rate
+            dt = phy["P_stab"] / max(rate for _, rate in bounds)
         self.dt = dt
-        self.max_p_up = up_rate * dt
-        self.max_p_lat = lat_rate * dt
+        self.max_p_up = up_rate * dt if self.void_migration else 0.0
+        self.max_p_lat = lat_rate * dt if self.void_migration else 0.0
+        self.max_p_seg = seg_rate * dt
+        self.max_p_mix = mix_rate * dt
 
     # ------------------------------------------------------------ derived
     @property

@@ -29,6 +29,8 @@ STREAM_SIZE = 2        # the size of each initial grain
 STREAM_MOVE = 3        # void-migration decisions
 STREAM_ORDER = 4       # where in a column a pair starts visiting k
 STREAM_SIZE_AUX = 5    # a second uniform, for sizes that need two
+STREAM_GRAIN = 6       # grain-grain segregation and mixing swaps
+STREAM_CRUSH = 7       # crushing decisions and fragment sizes
 
 
 @numba.njit(inline="always", cache=True)

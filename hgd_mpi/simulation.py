@@ -1,12 +1,16 @@
 """The time loop on one rank's block: sub-steps, halo exchanges, outlet,
 and gathering global fields.
 
-A step is the fixed sequence of sub-steps
-    0: y pairs with even lower index   1: y pairs, odd
-    2: x pairs, even                   3: x pairs, odd      (2-D only)
+A step is the fixed sequence of sub-steps of the mechanisms the scene names
+    void migration:  0: y pairs with even lower index   1: y pairs, odd
+                     2: x pairs, even                   3: x pairs, odd (2-D)
+    grain rules:     8: y pairs, even                   9: y pairs, odd
+                     (segregation and mixing, prescribed kinematics)
 each preceded by a halo exchange on the sides where a pair of that
 sub-step straddles the block boundary.  After the sub-steps the outlet
-cells are emptied.  Nothing else is communicated during a step.
+cells are emptied.  The grain rules also need the horizontally averaged
+solid-fraction profile (for the lithostatic pressure): an allreduce of
+integer row counts, only when the mixing model uses the pressure.
 """
 import math
 
@@ -17,12 +21,16 @@ from . import sizes as size_codes
 from .config import cells_in, load_scene
 from .decomposition import CartesianDecomposition, exchange_axis
 from .initial import fill_initial
+from . import kinematics
+from .kernels.grain_rules import grain_substep
 from .kernels.outlet import drain
 from .kernels.stats import column_stats
 from .kernels.void_migration import lateral_substep, vertical_substep
 from .rng import seed_key
 
 Y_AXIS, X_AXIS = 1, 2
+VOID_VERTICAL, VOID_LATERAL, GRAIN = "void vertical", "void lateral", "grain"
+GRAIN_SUBSTEP_BASE = 8
 
 
 def smallest_count_at_or_above(fraction, M):
@@ -86,16 +94,56 @@ class Simulation:
         self.grad_lim = largest_count_at_or_below(self.dnu_lim, self.M)
 
     def _build_schedule(self):
-        d = self.decomp
+        """The sub-steps of one step, in order: (kind, axis, sub-step id,
+        local lower indices, their global indices, need low halo, need high)."""
+        d, sc = self.decomp, self.scene
         self.schedule = []
-        axes = [Y_AXIS] + ([X_AXIS] if self.scene.shape[2] > 1 else [])
-        for n_axis, axis in enumerate(axes):
+        if sc.void_migration:
+            axes = [Y_AXIS] + ([X_AXIS] if sc.shape[2] > 1 else [])
+            for n_axis, axis in enumerate(axes):
+                kind = VOID_VERTICAL if axis == Y_AXIS else VOID_LATERAL
+                for parity in (0, 1):
+                    self.schedule.append((kind, axis, 2 * n_axis + parity) + d.pairs(axis, parity))
+        if sc.segregation or sc.mixing:
             for parity in (0, 1):
-                lo, gid, need_low, need_high = d.pairs(axis, parity)
-                self.schedule.append((axis, 2 * n_axis + parity, lo, gid, need_low, need_high))
+                self.schedule.append((GRAIN, Y_AXIS, GRAIN_SUBSTEP_BASE + parity) + d.pairs(Y_AXIS, parity))
+            self._grain_heights = kinematics.interface_heights(sc.shape[1])
+            self._grain_uses_pressure = sc.mixing and sc.data["mixing"]["model"] == "shear_inertial"
+            self._mix_power = kinematics.mixing_size_power(sc.data["mixing"]["model"]) if sc.mixing else 0.0
         self.owned = d.owned
         self.offset = np.array(d.offset, dtype=np.int64)
         self.gshape = np.array(d.shape, dtype=np.int64)
+
+    def lithostatic_pressure(self):
+        """Pressure [Pa] at every interface j (between global rows j and j+1):
+        rho_s g dy times the solid fraction of all rows above, averaged over x
+        and z.  Row solid counts are summed over ranks as integers, so every
+        rank computes the same bits."""
+        d, sc = self.decomp, self.scene
+        rows = np.zeros(sc.shape[1], dtype=np.int64)
+        owned = self.counts[d.owned_slices()]
+        rows[d.offset[1]:d.offset[1] + d.local_shape[1]] = owned.sum(axis=(0, 2), dtype=np.int64)
+        rows = d.comm.allreduce(rows, op=MPI.SUM)
+        nu_row = rows / (sc.shape[0] * sc.shape[2] * self.M)
+        above = np.concatenate([np.cumsum(nu_row[::-1])[::-1][1:], [0.0]])
+        dy = sc.data["domain"]["cell_size"]
+        return sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * dy * above
+
+    def grain_coefficients(self):
+        """(seg, mix) per interface at the current time: P_seg = seg (s_b -
+        s_a)/s_mean and P_mix = mix s_mean^power (see kernels.grain_rules)."""
+        sc = self.scene
+        kin = sc.data["kinematics"]
+        dy = sc.data["domain"]["cell_size"]
+        gd = kinematics.shear_rate(kin, self._grain_heights) * kinematics.time_factor(kin, self.time)
+        seg = (sc.data["segregation"]["S"] * np.abs(gd) * sc.dt / dy if sc.segregation
+               else np.zeros_like(gd))
+        if sc.mixing:
+            pressure = self.lithostatic_pressure() if self._grain_uses_pressure else None
+            mix = kinematics.mixing_coefficient(sc.data["mixing"], gd, pressure, kin["density"], sc.dt, dy)
+        else:
+            mix = np.zeros_like(gd)
+        return seg, mix
 
     def _build_outlet(self):
         d = self.decomp
@@ -124,19 +172,26 @@ class Simulation:
         k0, k1 = self.key
         for _ in range(n):
             step = np.uint64(self.step_index)
-            for axis, substep, lo, gid, need_low, need_high in self.schedule:
+            grain = None
+            for kind, axis, substep, lo, gid, need_low, need_high in self.schedule:
                 self._refresh_halo(axis, need_low, need_high)
+                if kind == GRAIN and grain is None:
+                    grain = self.grain_coefficients()
                 if lo.size == 0:
                     continue
-                if axis == Y_AXIS:
+                if kind == VOID_VERTICAL:
                     vertical_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
                                      self.gshape, k0, k1, step, substep, self.cap,
                                      self.adv_scale, self.exponent, self.pow_neg_e,
                                      self.inv_size_of_code)
-                else:
+                elif kind == VOID_LATERAL:
                     lateral_substep(self.cells, self.counts, axis, lo, gid, self.owned,
                                     self.offset, self.gshape, k0, k1, step, substep, self.cap,
                                     self.grad_lim, self.lat_threshold)
+                else:
+                    grain_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
+                                  self.gshape, k0, k1, step, substep, grain[0], grain[1],
+                                  self._mix_power, self.size_of_code)
             if self.outlet_columns.shape[0]:
                 self.outflow_local += drain(self.cells, self.counts, self.outlet_columns)
             self.step_index += 1

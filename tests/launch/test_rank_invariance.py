@@ -138,3 +138,79 @@ nu = 0.55
     for res in runs[1:]:
         assert res["lattice"].tobytes() == runs[0]["lattice"].tobytes()
         assert res["grains"].tobytes() == runs[0]["grains"].tobytes()
+
+
+GRAIN_SCENES = {
+    "segregation + inertial mixing, 1-D Bagnold flow": """
+[domain]
+shape = [45]
+M = 40
+[physics]
+void_migration = false
+P_stab = 0.4
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.003]
+[initial]
+kind = "filled"
+nu = 0.9
+[kinematics]
+profile = "bagnold"
+shear_rate = 30.0
+[segregation]
+S = 0.002
+[mixing]
+model = "shear_inertial"
+c = 0.5
+""",
+    "void migration + segregation + shear mixing, 2-D, time-dependent": """
+[domain]
+shape = [18, 13]
+M = 24
+[physics]
+nu_cs = 0.7
+alpha = 2.0
+[grains]
+distribution = "uniform"
+s_min = 0.001
+s_max = 0.003
+[initial]
+kind = "layers"
+[[initial.layers]]
+y = [0.0, 0.6]
+nu = 0.6
+[[initial.layers]]
+y = [0.6, 1.0]
+nu = 0.9
+[kinematics]
+profile = "linear"
+shear_rate = 5.0
+shear_rate_top = 20.0
+time = [0.0, 0.5, 2.0]
+time_factor = [0.0, 1.0, 0.3]
+[segregation]
+S = 0.002
+[mixing]
+model = "shear"
+c = 0.2
+""",
+}
+
+
+@pytest.mark.parametrize("name", list(GRAIN_SCENES))
+def test_grain_mechanisms_are_rank_invariant(name, tmp_path):
+    scene = write_scene(tmp_path / "g.toml", GRAIN_SCENES[name] + COMMON)
+    one_d = "1-D" in name
+    runs = [(1, None), (2, None), (3, None)] + ([] if one_d else [(4, "2x2")])
+    results = {}
+    for ranks, grid in runs:
+        out = tmp_path / f"out_{ranks}_{grid}"
+        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
+        r = mpirun(ranks, args)
+        assert r.returncode == 0, r.stderr[-3000:]
+        results[(ranks, grid)] = read_run(out)
+    ref = results[(1, None)]
+    assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
+    for key, res in results.items():
+        assert res["lattice"].tobytes() == ref["lattice"].tobytes(), f"lattice differs for {key}"
+        assert res["grains"].tobytes() == ref["grains"].tobytes()

@@ -11,7 +11,7 @@ README = Path(__file__).resolve().parents[2] / "README.md"
 def test_readme_key_table_matches_the_schema():
     text = README.read_text()
     table = text.split("<!-- keys:begin -->")[1].split("<!-- keys:end -->")[0].strip()
-    assert table == keys_markdown(), "regenerate the table with: hgd-mpi keys"
+    assert table == keys_markdown(), "regenerate it: python -m hgd_mpi.docs README.md"
 
 
 def test_readme_names_both_commands():

@@ -1,0 +1,96 @@
+"""Grain-grain swaps with prescribed kinematics (SPEC 3): segregation and
+mixing on disjoint vertical pairs of columns (the same sub-step pattern as
+void migration, with its own random stream).
+
+For a pair (j, j+1) and each k where both cells hold grains, with s_b
+below and s_a above and s_mean the mean size over the pair's two columns:
+
+    P_seg = seg[j] * (s_b - s_a) / s_mean   if s_b > s_a (large below), else 0
+    P_mix = mix[j] * s_mean ** mix_power
+    swap  if  U < P_seg + P_mix
+
+seg[j] = S |gamma_dot| dt / dy and mix[j] (the mixing model's coefficient)
+are evaluated at the interface above cell j.  One uniform number U decides
+both, so the two do not bias each other: a segregation swap is U < P_seg, a
+mixing swap P_seg <= U < P_seg + P_mix, and either exchanges the grains.
+U is the 32-bit word for (pair, k) compared with floor(P * 2**32).
+"""
+import numba
+import numpy as np
+
+from ..rng import STREAM_GRAIN, philox4x32
+
+_MASK32 = np.uint64(0xFFFFFFFF)
+_TWO32 = 4294967296.0
+
+
+@numba.njit(inline="always", cache=True)
+def _sum_sizes(col, M, size_of_code):
+    # Four partial sums in a fixed order: the same bits on every rank.
+    s0 = s1 = s2 = s3 = 0.0
+    k = 0
+    while k + 4 <= M:
+        s0 += size_of_code[col[k]]
+        s1 += size_of_code[col[k + 1]]
+        s2 += size_of_code[col[k + 2]]
+        s3 += size_of_code[col[k + 3]]
+        k += 4
+    while k < M:
+        s0 += size_of_code[col[k]]
+        k += 1
+    return (s0 + s1) + (s2 + s3)
+
+
+@numba.njit(cache=True)
+def grain_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape, key0, key1,
+                  step, substep, seg, mix, mix_power, size_of_code):
+    """One sub-step of segregation + mixing over the pairs (pair_lo[p],
+    pair_lo[p] + 1) along y.  seg and mix are indexed by the global y of the
+    lower cell.  Returns nothing; counts do not change (grains only swap)."""
+    M = cells.shape[3]
+    c3 = np.uint64((STREAM_GRAIN << 24) | substep)
+    use_seg = False
+    for j in range(seg.shape[0]):
+        if seg[j] > 0.0:
+            use_seg = True
+    for p in range(pair_lo.shape[0]):
+        lj = pair_lo[p]
+        gy = pair_gid[p]
+        a_seg = seg[gy]
+        a_mix = mix[gy]
+        if a_seg <= 0.0 and a_mix <= 0.0:
+            continue
+        for lz in range(owned[0, 0], owned[0, 1]):
+            gz = offset[0] + lz - owned[0, 0]
+            for lx in range(owned[2, 0], owned[2, 1]):
+                n_low = counts[lz, lj, lx]
+                n_up = counts[lz, lj + 1, lx]
+                if n_low == 0 or n_up == 0:
+                    continue
+                lower = cells[lz, lj, lx]
+                upper = cells[lz, lj + 1, lx]
+                mean = (_sum_sizes(lower, M, size_of_code) + _sum_sizes(upper, M, size_of_code)) / (n_low + n_up)
+                p_mix = a_mix * mean ** mix_power if a_mix > 0.0 else 0.0
+                seg_scale = a_seg / mean * _TWO32 if use_seg else 0.0
+                mix_threshold = p_mix * _TWO32
+                gx = offset[2] + lx - owned[2, 0]
+                gid = (np.uint64(gz) * np.uint64(gshape[1]) + np.uint64(gy)) * np.uint64(gshape[2]) + np.uint64(gx)
+                c0 = gid & _MASK32
+                hi = (gid >> np.uint64(32)) << np.uint64(16)
+                for b in range((M + 3) // 4):
+                    w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
+                    for j in range(4):
+                        k = 4 * b + j
+                        if k >= M:
+                            break
+                        cb = lower[k]
+                        ca = upper[k]
+                        if cb == 0 or ca == 0:
+                            continue
+                        t = mix_threshold
+                        if cb > ca:   # codes are ordered like sizes: larger grain below
+                            t += seg_scale * (size_of_code[cb] - size_of_code[ca])
+                        w = w0 if j == 0 else w1 if j == 1 else w2 if j == 2 else w3
+                        if w < np.uint64(t):
+                            lower[k] = ca
+                            upper[k] = cb
