@@ -136,6 +136,28 @@ SCHEMA = {
         "D": Key("float", 1e-6, "m^2/s", "diffusivity (constant)", lo=0.0, hi=1e6),
         "c": Key("float", 0.1, "", "coefficient of the shear models", lo=0.0, hi=1e6),
     },
+    "crushing": {
+        "stress": Key("choice", "prescribed", "", "vertical stress: a prescribed history sigma(time), or the "
+                      "lithostatic weight of the grains above", choices=("prescribed", "lithostatic")),
+        "time": Key("list", [0.0, 1.0], "s", "times of the prescribed stress history (prescribed)",
+                    lo=0.0, hi=1e12, length=tuple(range(2, 1025))),
+        "sigma": Key("list", [0.0, 1e6], "Pa", "stress at `time`, linear in between, held after (prescribed)",
+                     lo=0.0, hi=1e12, length=tuple(range(2, 1025))),
+        "sigma_ref": Key("float", 1e6, "Pa", "Weibull reference stress", lo=0.0, lo_open=True, hi=1e12),
+        "s_ref": Key("float", 1e-3, "m", "size whose volume is the Weibull reference volume V_ref",
+                     lo=0.0, lo_open=True, hi=1e3),
+        "weibull_modulus": Key("float", 3.0, "", "w in P_s = exp[-(V/V_ref)(sigma/sigma_ref)^w]",
+                               lo=0.0, lo_open=True, hi=100.0),
+        "cushioning_width": Key("float", 0.7, "", "beta in zeta = exp[-ln(s/s_local)^2 / (2 beta^2)]",
+                                lo=0.0, lo_open=True, hi=100.0),
+        "strain_hazard": Key("float", 0.0, "", "hazard per unit shear strain at constant stress "
+                             "(fresh load paths in a flow): dH = strain_hazard |gamma_dot| dt H", lo=0.0, hi=1e6),
+        "fragment_min": Key("float", 0.1, "", "a broken grain's cell takes size s X^(1/3), "
+                            "X uniform in [fragment_min, fragment_max]", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        "fragment_max": Key("float", 0.5, "", "upper end of X", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        "min_size": Key("float", 1e-6, "m", "grains at or below this size do not break",
+                        lo=size_codes.MIN_SIZE, hi=1e3),
+    },
     "grains": GRAIN_KEYS,
     "initial": {
         "kind": Key("choice", "filled", "", "filled box, a column/block inside an empty domain, or layers",
@@ -385,6 +407,19 @@ class Scene:
             raise SceneError(f"{where}: [kinematics] time and time_factor must have the same length")
         if any(b <= a for a, b in zip(kin["time"], kin["time"][1:])):
             raise SceneError(f"{where}: [kinematics] time = {kin['time']} must increase")
+        self.crushing = "crushing" in data
+        if self.crushing:
+            cr = self.data["crushing"]
+            if len(cr["time"]) != len(cr["sigma"]):
+                raise SceneError(f"{where}: [crushing] time and sigma must have the same length")
+            if any(b <= a for a, b in zip(cr["time"], cr["time"][1:])):
+                raise SceneError(f"{where}: [crushing] time = {cr['time']} must increase")
+            if not cr["fragment_min"] <= cr["fragment_max"]:
+                raise SceneError(f"{where}: [crushing] fragment_min = {cr['fragment_min']} must not exceed "
+                                 f"fragment_max = {cr['fragment_max']}")
+            if cr["strain_hazard"] > 0 and kin["profile"] == "none":
+                raise SceneError(f"{where}: [crushing] strain_hazard needs a shear rate: set "
+                                 f"[kinematics] profile")
         needs_shear = self.segregation or (self.mixing and self.data["mixing"]["model"] != "constant")
         if needs_shear and kin["profile"] == "none":
             name = "[segregation]" if self.segregation else "[mixing] model = \"" + self.data["mixing"]["model"] + "\""

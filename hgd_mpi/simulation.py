@@ -7,10 +7,10 @@ A step is the fixed sequence of sub-steps of the mechanisms the scene names
     grain rules:     8: y pairs, even                   9: y pairs, odd
                      (segregation and mixing, prescribed kinematics)
 each preceded by a halo exchange on the sides where a pair of that
-sub-step straddles the block boundary.  After the sub-steps the outlet
-cells are emptied.  The grain rules also need the horizontally averaged
+sub-step straddles the block boundary.  Then crushing (local to each
+column, no halo) and the outlet.  The grain rules also need the horizontally averaged
 solid-fraction profile (for the lithostatic pressure): an allreduce of
-integer row counts, only when the mixing model uses the pressure.
+integer row counts, only when the mixing model or crushing uses it.
 """
 import math
 
@@ -22,6 +22,7 @@ from .config import cells_in, load_scene
 from .decomposition import CartesianDecomposition, exchange_axis
 from .initial import fill_initial
 from . import kinematics
+from .kernels.crushing import crush_step
 from .kernels.grain_rules import grain_substep
 from .kernels.outlet import drain
 from .kernels.stats import column_stats
@@ -68,6 +69,9 @@ class Simulation:
         self._build_outlet()
         self.step_index = 0
         self.outflow_local = 0
+        self.broken_local = 0
+        if self.scene.crushing:
+            self._build_crushing()
         self.initial_grains = self.total_grains()
 
     # ---------------------------------------------------------- set-up
@@ -114,11 +118,50 @@ class Simulation:
         self.offset = np.array(d.offset, dtype=np.int64)
         self.gshape = np.array(d.shape, dtype=np.int64)
 
-    def lithostatic_pressure(self):
-        """Pressure [Pa] at every interface j (between global rows j and j+1):
-        rho_s g dy times the solid fraction of all rows above, averaged over x
-        and z.  Row solid counts are summed over ranks as integers, so every
-        rank computes the same bits."""
+    def _build_crushing(self):
+        cr = self.scene.data["crushing"]
+        size = self.size_of_code
+        self.crush_volume = (size / cr["s_ref"]) ** 3
+        self.crush_min_code = int(size_codes.encode(cr["min_size"]))
+        self.crush_inv_two_beta2 = 1.0 / (2.0 * cr["cushioning_width"] ** 2)
+        self._row_centres = (np.arange(self.scene.shape[1]) + 0.5) / self.scene.shape[1]
+        # The stress the grains have already borne (a lithostatic column
+        # starts carrying its own weight).
+        self._sigma_old = self.crushing_stress(self.time)
+
+    def crushing_stress(self, t):
+        """Vertical stress [Pa] at each global row: the prescribed history at
+        time t, or the weight of the grains above the row's centre (collective)."""
+        cr = self.scene.data["crushing"]
+        ny = self.scene.shape[1]
+        if cr["stress"] == "prescribed":
+            return np.full(ny, float(np.interp(t, cr["time"], cr["sigma"])))
+        nu_row, pressure = self._row_profile()
+        sc = self.scene
+        half = 0.5 * sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * sc.data["domain"]["cell_size"]
+        return pressure + half * nu_row
+
+    def _crush(self, step):
+        sc, cr = self.scene, self.scene.data["crushing"]
+        w, ref = cr["weibull_modulus"], cr["sigma_ref"]
+        sigma_new = self.crushing_stress(self.time + sc.dt)
+        static = np.maximum(0.0, (sigma_new / ref) ** w - (self._sigma_old / ref) ** w)
+        self._sigma_old = np.maximum(self._sigma_old, sigma_new)
+        if cr["strain_hazard"] > 0:
+            kin = sc.data["kinematics"]
+            gd = kinematics.shear_rate(kin, self._row_centres) * kinematics.time_factor(kin, self.time)
+            flow = cr["strain_hazard"] * np.abs(gd) * sc.dt * (sigma_new / ref) ** w
+        else:
+            flow = np.zeros_like(static)
+        self.broken_local += crush_step(self.cells, self.owned, self.offset, self.gshape, self.key[0],
+                                        self.key[1], step, static, flow, self.crush_volume,
+                                        self.size_of_code, self.crush_min_code,
+                                        self.crush_inv_two_beta2, cr["fragment_min"], cr["fragment_max"])
+
+    def _row_profile(self):
+        """(nu of each global row averaged over x and z, lithostatic pressure
+        at each interface).  Collective; integer row counts are summed over
+        ranks, so every rank computes the same bits."""
         d, sc = self.decomp, self.scene
         rows = np.zeros(sc.shape[1], dtype=np.int64)
         owned = self.counts[d.owned_slices()]
@@ -127,7 +170,12 @@ class Simulation:
         nu_row = rows / (sc.shape[0] * sc.shape[2] * self.M)
         above = np.concatenate([np.cumsum(nu_row[::-1])[::-1][1:], [0.0]])
         dy = sc.data["domain"]["cell_size"]
-        return sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * dy * above
+        return nu_row, sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * dy * above
+
+    def lithostatic_pressure(self):
+        """Pressure [Pa] at every interface j (between global rows j and j+1):
+        rho_s g dy times the solid fraction of all rows above (collective)."""
+        return self._row_profile()[1]
 
     def grain_coefficients(self):
         """(seg, mix) per interface at the current time: P_seg = seg (s_b -
@@ -192,6 +240,8 @@ class Simulation:
                     grain_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
                                   self.gshape, k0, k1, step, substep, grain[0], grain[1],
                                   self._mix_power, self.size_of_code)
+            if self.scene.crushing:
+                self._crush(step)
             if self.outlet_columns.shape[0]:
                 self.outflow_local += drain(self.cells, self.counts, self.outlet_columns)
             self.step_index += 1
@@ -214,9 +264,14 @@ class Simulation:
         """Grains removed by the outlet so far, over all ranks."""
         return self.decomp.allreduce_sum(int(self.outflow_local))
 
+    def broken(self):
+        """Grains broken by crushing so far, over all ranks."""
+        return self.decomp.allreduce_sum(int(self.broken_local))
+
     def diagnostics(self):
         """Integer diagnostics, identical for any decomposition."""
-        return {"step": self.step_index, "grains": self.total_grains(), "outflow": self.outflow()}
+        return {"step": self.step_index, "grains": self.total_grains(), "outflow": self.outflow(),
+                "broken": self.broken()}
 
     def _gather(self, block, root):
         d = self.decomp

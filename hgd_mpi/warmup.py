@@ -9,10 +9,14 @@ def warm_kernels():
 
     from .simulation import Simulation
     t0 = time.perf_counter()
+    # Every mechanism, so that every kernel is compiled.
     scene = {
         "domain": {"shape": [6, 6], "M": 8, "boundary_x": "periodic"},
         "initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5},
         "outlet": {"x": [0.5, 1.0], "y": [0.0, 0.2]},
+        "kinematics": {"profile": "constant", "shear_rate": 1.0},
+        "segregation": {}, "mixing": {"model": "shear_inertial"},
+        "crushing": {"stress": "lithostatic", "strain_hazard": 1.0},
     }
     sim = Simulation(scene, comm=MPI.COMM_SELF)
     sim.step(2)

@@ -10,6 +10,7 @@ Layout (t = snapshot index, z/y/x spatial, m microstructural):
     /time        float64 (T,)                simulated time [s]
     /grains      int64   (T,)                solid cells in the domain
     /outflow     int64   (T,)                grains removed by outlets so far
+    /broken      int64   (T,)                grains broken by crushing so far
 
 Root attributes: format, format_version, scene (TOML text), seed, dt,
 cell_size, M, shape (nz, ny, nx), size_code_rule, n_snapshots (the number
@@ -58,7 +59,8 @@ class SnapshotWriter:
         self.mean_size = f.create_dataset("mean_size", (n_snapshots,) + shape, dtype=np.float32)
         self.series = {name: f.create_dataset(name, (n_snapshots,), dtype=dt)
                        for name, dt in (("step", np.int64), ("time", np.float64),
-                                        ("grains", np.int64), ("outflow", np.int64))}
+                                        ("grains", np.int64), ("outflow", np.int64),
+                                        ("broken", np.int64))}
         f.attrs["format"] = FORMAT_NAME
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["scene"] = sc.to_toml()
@@ -85,7 +87,7 @@ class SnapshotWriter:
         with self.mean_size.collective:
             self.mean_size[(t,) + block] = mean.astype(np.float32)
         values = {"step": diag["step"], "time": sim.time, "grains": diag["grains"],
-                  "outflow": diag["outflow"]}
+                  "outflow": diag["outflow"], "broken": diag["broken"]}
         for name, dset in self.series.items():
             # Small series: every rank writes the same value (collectively).
             with dset.collective:

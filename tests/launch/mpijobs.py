@@ -49,4 +49,4 @@ def read_run(folder):
     import h5py
     with h5py.File(Path(folder) / "snapshots.h5", "r") as f:
         n = int(f.attrs["n_snapshots"])
-        return {name: np.asarray(f[name][:n]) for name in ("lattice", "step", "grains", "outflow")}
+        return {name: np.asarray(f[name][:n]) for name in ("lattice", "step", "grains", "outflow", "broken")}
