@@ -140,7 +140,7 @@ nu = 0.55
         assert res["grains"].tobytes() == runs[0]["grains"].tobytes()
 
 
-GRAIN_SCENES = {
+GRAIN_SCENES = {  # each mechanism and their combinations
     "segregation + inertial mixing, 1-D Bagnold flow": """
 [domain]
 shape = [45]
@@ -194,6 +194,56 @@ S = 0.002
 model = "shear"
 c = 0.2
 """,
+    "avalanche: crushing (lithostatic, strain hazard) + segregation + mixing, 1-D": """
+[domain]
+shape = [40]
+M = 50
+[physics]
+void_migration = false
+P_stab = 0.3
+[grains]
+distribution = "lognormal"
+s_min = 0.0005
+s_max = 0.004
+median = 0.002
+sigma = 0.3
+[initial]
+kind = "filled"
+nu = 1.0
+[kinematics]
+profile = "bagnold"
+shear_rate = 20.0
+[segregation]
+S = 0.002
+[mixing]
+model = "shear"
+c = 0.3
+[crushing]
+stress = "lithostatic"
+sigma_ref = 500.0
+weibull_modulus = 3.0
+strain_hazard = 0.05
+""",
+    "compression: crushing (prescribed ramp) + void migration, 2-D": """
+[domain]
+shape = [16, 11]
+M = 30
+[physics]
+nu_cs = 0.7
+[grains]
+distribution = "powerlaw"
+s_min = 0.001
+s_max = 0.004
+exponent = 2.5
+[initial]
+kind = "column"
+x = [0.0, 0.6]
+nu = 0.8
+[crushing]
+stress = "prescribed"
+time = [0.0, 1.0]
+sigma = [0.0, 2000000.0]
+""",
 }
 
 
@@ -211,6 +261,9 @@ def test_grain_mechanisms_are_rank_invariant(name, tmp_path):
         results[(ranks, grid)] = read_run(out)
     ref = results[(1, None)]
     assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
+    if "crushing" in name:
+        assert ref["broken"][-1] > 0
     for key, res in results.items():
         assert res["lattice"].tobytes() == ref["lattice"].tobytes(), f"lattice differs for {key}"
         assert res["grains"].tobytes() == ref["grains"].tobytes()
+        assert res["broken"].tobytes() == ref["broken"].tobytes()
