@@ -184,6 +184,8 @@ SCHEMA = {
         "output": Key("str", "hgd_output", "path", "output folder (relative to the working directory)"),
         "plots": Key("bool", True, "", "write PNG maps/profiles at the end"),
         "progress": Key("bool", True, "", "progress bar on rank 0"),
+        "report": Key("choice", "none", "", "compare the run with its reference solution (1-D scenes; "
+                      "plots and report.json)", choices=("none", "mixing", "segregation")),
     },
     "decomposition": {
         "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D)",

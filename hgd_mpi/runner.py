@@ -99,9 +99,16 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
         writer.close()
     diag = sim.diagnostics()
     written = []
+    report = None
     if plots and rank == 0:
         from .plots import make_plots
         written = make_plots(h5_path, folder / "plots")
+    if run["report"] != "none" and rank == 0:
+        from .reports import make_report
+        report = make_report(run["report"], h5_path, folder / "plots")
+        written.append(Path(report["plot"]))
+        log(f"hgd-mpi: report: " + ", ".join(f"{k} = {v:.4g}" for k, v in report.items()
+                                                if isinstance(v, float)))
     comm.Barrier()
     wall = time.perf_counter() - t_start
     summary = {
@@ -110,7 +117,7 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
         "cell_updates_per_second_per_core": (scene.cells * scene.steps / t_step / comm.Get_size()
                                              if t_step > 0 else float("nan")),
         "grains": diag["grains"], "outflow": diag["outflow"],
-        "output": str(folder), "plots": [str(p) for p in written],
+        "output": str(folder), "plots": [str(p) for p in written], "report": report,
     }
     if rank == 0:
         log(f"hgd-mpi: done in {wall:.1f} s ({t_step:.1f} s stepping, {t_io:.1f} s writing); "

@@ -103,9 +103,10 @@ def test_profile_diffusivity_matches_tracer_mean_square_displacement(mixed):
             lo = a
     d_fit = (lo + hi) / 2
     assert d_fit == pytest.approx(d_msd, rel=0.03)
-    # Both are the scheme's diffusivity: P per sub-step, two sub-steps, so
-    # D = P (1 + O(P)) cells^2 per step.
-    assert d_msd == pytest.approx(P_MIX, rel=2 * P_MIX)
+    # Both are the scheme's diffusivity, D = p / (1 - p) cells^2 per step for
+    # the two-parity pair walk (-> p as p -> 0: the O(P) splitting term).
+    # 3 %: the standard error of an MSD over ~80 000 tracers is ~0.5 %.
+    assert d_msd == pytest.approx(P_MIX / (1 - P_MIX), rel=0.03)
 
 
 # -------------------------------------------------------------- segregation
