@@ -79,6 +79,7 @@ def main(argv=None):
     from .decomposition import DecompositionError
     from .io.snapshots import ParallelHDF5Missing
     from .runner import OutputError, run_scene
+    from .simulation import ProbabilityError
     try:
         scene = load_scene(_resolve_scene(args.scene))
         if args.command == "check":
@@ -99,7 +100,7 @@ def main(argv=None):
         run_scene(scene, output=args.output, progress=False if args.no_progress else None,
                   plots=False if args.no_plots else None, comm=comm)
         return 0
-    except (SceneError, DecompositionError, OutputError, ParallelHDF5Missing) as exc:
+    except (SceneError, DecompositionError, OutputError, ParallelHDF5Missing, ProbabilityError) as exc:
         if rank == 0:
             print(f"hgd-mpi: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USER_ERROR

@@ -157,6 +157,9 @@ SCHEMA = {
         "fragment_max": Key("float", 0.5, "", "upper end of X", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         "min_size": Key("float", 1e-6, "m", "grains at or below this size do not break",
                         lo=size_codes.MIN_SIZE, hi=1e3),
+        "porosity_ultimate": Key("float", 0.2, "", "porosity at the ultimate (fractal, D = 2.5) grading, for "
+                                 "the comminution report's porosity n = n0 - (n0 - n_u) B_r", lo=0.0, hi=1.0,
+                                 hi_open=True),
     },
     "grains": GRAIN_KEYS,
     "initial": {
@@ -184,8 +187,9 @@ SCHEMA = {
         "output": Key("str", "hgd_output", "path", "output folder (relative to the working directory)"),
         "plots": Key("bool", True, "", "write PNG maps/profiles at the end"),
         "progress": Key("bool", True, "", "progress bar on rank 0"),
-        "report": Key("choice", "none", "", "compare the run with its reference solution (1-D scenes; "
-                      "plots and report.json)", choices=("none", "mixing", "segregation")),
+        "report": Key("choice", "none", "", "compare the run with its reference solution (1-D and 0-D "
+                      "scenes; plots and report.json)",
+                      choices=("none", "mixing", "segregation", "comminution", "profiles")),
     },
     "decomposition": {
         "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D)",
@@ -450,7 +454,7 @@ class Scene:
                                                phy["g"], self.s_max) if self.mixing else 0.0)
         grain_rate = seg_rate + mix_rate
         bounds = []
-        if self.void_migration or grain_rate == 0.0:
+        if self.void_migration:
             bounds.append(("max P_up + 2 max P_lat", void_rate))
         if grain_rate > 0.0:
             bounds.append(("max P_seg + P_mix", grain_rate))
@@ -462,8 +466,12 @@ class Scene:
                         f"{self.source}: [physics] dt = {dt:g} s needs a move probability of "
                         f"{rate * dt:.4g} > 1 ({what} must be <= 1); the largest valid dt is "
                         f"{1.0 / max(r for _, r in bounds):.6g} s")
-        else:
+        elif bounds:
             dt = phy["P_stab"] / max(rate for _, rate in bounds)
+        else:
+            # Nothing moves (crushing alone): no bound; the void-migration
+            # step is a reasonable default clock.  Set dt to choose another.
+            dt = phy["P_stab"] / void_rate
         self.dt = dt
         self.max_p_up = up_rate * dt if self.void_migration else 0.0
         self.max_p_lat = lat_rate * dt if self.void_migration else 0.0

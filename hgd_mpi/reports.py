@@ -189,3 +189,121 @@ def make_report(kind, h5_path, out_dir):
     result = REPORTS[kind](h5_path, out_dir)
     (out_dir / "report.json").write_text(json.dumps(result, indent=2))
     return result
+
+
+def _cumulative_by_mass(sizes, grid):
+    """Fraction of solid volume in grains smaller than each grid size (all
+    cells hold equal volume, so by cell count)."""
+    s = np.sort(sizes)
+    return np.searchsorted(s, grid, side="right") / max(s.size, 1)
+
+
+def fractal_dimension(sizes, d_lo, d_hi):
+    """D of N(>d) ~ d^-D, from a fit over [d_lo, d_hi].  A cell of size s
+    holds a number of grains proportional to 1/s^3."""
+    d = np.sort(sizes)[::-1]
+    n_greater = np.cumsum(1.0 / d ** 3)
+    sel = (d >= d_lo) & (d <= d_hi)
+    if sel.sum() < 20:
+        return float("nan")
+    return float(-np.polyfit(np.log(d[sel]), np.log(n_greater[sel]), 1)[0])
+
+
+def comminution_report(h5_path, out_dir):
+    """Confined (K0) comminution, 0-D: cumulative GSDs at the snapshot
+    stresses, the fractal dimension of the fines, and the porosity from the
+    relative breakage B_r (Einav 2007): n = n0 - (n0 - n_u) B_r, where B_r
+    is the area between the current and initial cumulative GSD (log size
+    axis) over that between the ultimate fractal (D = 2.5) GSD and the
+    initial one."""
+    import h5py
+    with h5py.File(h5_path, "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        scene = load_scene(str(f.attrs["scene"]))
+        codes = np.asarray(f["lattice"][:n]).reshape(n, -1)
+        times = np.asarray(f["time"][:n])
+    cr = scene.data["crushing"]
+    sigma = np.interp(times, cr["time"], cr["sigma"])
+    s0 = decode(codes[0][codes[0] > 0])
+    d_max = s0.max() * 1.001
+    d_min = cr["min_size"]
+    grid = np.geomspace(d_min, d_max, 400)
+    log_grid = np.log(grid)
+    f0 = _cumulative_by_mass(s0, grid)
+    f_ult = (grid / d_max) ** (3 - 2.5)
+    b_p = np.trapezoid(f_ult - f0, log_grid)
+    n0 = 1.0 - float(np.mean(codes[0] > 0))
+    n_u = cr["porosity_ultimate"]
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    rows = []
+    for t in range(n):
+        s = decode(codes[t][codes[t] > 0])
+        f = _cumulative_by_mass(s, grid)
+        b_r = float(np.clip(np.trapezoid(f - f0, log_grid) / b_p, 0.0, 1.0))
+        dim = fractal_dimension(s, max(d_min * 3, s.min()), 0.3 * d_max)
+        rows.append({"sigma_Pa": float(sigma[t]), "relative_breakage": b_r,
+                     "porosity": n0 - (n0 - n_u) * b_r, "fractal_dimension": dim,
+                     "mean_size_m": float(s.mean())})
+        ax.semilogx(grid * 1e3, f, label=f"σ = {sigma[t] / 1e6:.3g} MPa")
+    ax.semilogx(grid * 1e3, f_ult, "k--", lw=1, label="fractal D = 2.5")
+    ax.set_xlabel("grain size [mm]")
+    ax.set_ylabel("cumulative fraction by mass")
+    ax.legend(fontsize="small")
+    ax.set_title("confined comminution: cumulative GSD")
+    bx.semilogx([r["sigma_Pa"] / 1e6 for r in rows[1:]], [r["porosity"] for r in rows[1:]], "o-")
+    bx.set_xlabel("vertical stress [MPa]")
+    bx.set_ylabel("porosity n (from relative breakage)")
+    bx.set_title(f"porosity: n0 = {n0:.2f}, n_u = {n_u:.2f}")
+    path = Path(out_dir) / "comminution.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"report": "comminution", "snapshots": rows, "plot": str(path),
+            "final_fractal_dimension": rows[-1]["fractal_dimension"]}
+
+
+def profiles_report(h5_path, out_dir):
+    """1-D flows (faulting, avalanching): a space-time map of the mean
+    grain size, and cumulative GSDs at three heights at the end with
+    best-fit lognormal curves."""
+    from math import erf
+    import h5py
+    with h5py.File(h5_path, "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        dy = float(f.attrs["cell_size"])
+        mean = np.asarray(f["mean_size"][:n, 0, :, 0], dtype=np.float64)   # (T, ny)
+        times = np.asarray(f["time"][:n])
+        last = np.asarray(f["lattice"][n - 1, 0, :, 0, :])
+    ny = mean.shape[1]
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    img = ax.imshow(mean.T * 1e3, origin="lower", aspect="auto", cmap="viridis",
+                    extent=(times[0], times[-1], 0, ny * dy))
+    fig.colorbar(img, ax=ax, label="mean grain size [mm]")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("mean grain size")
+    fits = []
+    for j, colour in zip((ny // 10, ny // 2, 9 * ny // 10), ("C0", "C1", "C2")):
+        s = np.sort(decode(last[j][last[j] > 0]))
+        if s.size < 5:
+            continue
+        mu, sd = float(np.mean(np.log(s))), float(np.std(np.log(s)) or 1e-9)
+        cdf = np.arange(1, s.size + 1) / s.size
+        model = np.array([0.5 * (1 + erf((np.log(x) - mu) / (sd * math.sqrt(2)))) for x in s])
+        bx.semilogx(s * 1e3, cdf, ".", ms=2, color=colour, label=f"y = {(j + 0.5) * dy:.3g} m")
+        bx.semilogx(s * 1e3, model, "-", color=colour, lw=1)
+        ax.plot([times[-1]], [(j + 0.5) * dy], "o", color=colour, mfc="none", ms=9)
+        fits.append({"y_m": (j + 0.5) * dy, "lognormal_median_m": math.exp(mu), "lognormal_sigma": sd,
+                     "max_cdf_misfit": float(np.max(np.abs(cdf - model)))})
+    bx.set_xlabel("grain size [mm]")
+    bx.set_ylabel("cumulative fraction by mass")
+    bx.set_title("final GSD (dots) and best-fit lognormals")
+    bx.legend(fontsize="small")
+    path = Path(out_dir) / "profiles_report.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"report": "profiles", "lognormal_fits": fits, "plot": str(path)}
+
+
+REPORTS.update(comminution=comminution_report, profiles=profiles_report)

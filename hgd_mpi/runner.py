@@ -107,8 +107,8 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
         from .reports import make_report
         report = make_report(run["report"], h5_path, folder / "plots")
         written.append(Path(report["plot"]))
-        log(f"hgd-mpi: report: " + ", ".join(f"{k} = {v:.4g}" for k, v in report.items()
-                                                if isinstance(v, float)))
+        figures = ", ".join(f"{k} = {v:.4g}" for k, v in report.items() if isinstance(v, float))
+        log(f"hgd-mpi: report in {folder / 'plots' / 'report.json'}" + (f": {figures}" if figures else ""))
     comm.Barrier()
     wall = time.perf_counter() - t_start
     summary = {

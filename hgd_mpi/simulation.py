@@ -50,6 +50,10 @@ def largest_count_at_or_below(fraction, M):
     return n
 
 
+class ProbabilityError(RuntimeError):
+    """A move probability above 1 was needed (identical on every rank)."""
+
+
 class Simulation:
     """One scene on the ranks of `comm`.  Every method is collective."""
 
@@ -72,6 +76,10 @@ class Simulation:
         self.broken_local = 0
         if self.scene.crushing:
             self._build_crushing()
+        # dt bounds the probabilities over the initial size range; crushing
+        # makes smaller grains, for which P_up (s_h/s)^e and P_seg (s_b - s_a)/s_mean
+        # can grow.  Then every step checks the largest one used.
+        self._check_probabilities = self.scene.crushing and (self.scene.void_migration or self.scene.segregation)
         self.initial_grains = self.total_grains()
 
     # ---------------------------------------------------------- set-up
@@ -88,10 +96,12 @@ class Simulation:
         self.adv_scale = sc.u * sc.dt / dx          # P_up = adv_scale (s_h / s)^e
         # floor(P_lat * 2**32) for the codes of the scene's size range (no
         # other code can occur); the draw is an integer comparison.
-        lo, hi = (int(c) for c in size_codes.encode([sc.s_min, sc.s_max]))
-        p_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[lo:hi + 1]
+        # (Codes below s_min occur once crushing makes fines; P_lat ~ s is
+        # then smaller still.  No code above s_max can occur.)
+        hi = int(size_codes.encode(sc.s_max))
+        p_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[1:hi + 1]
         self.lat_threshold = np.zeros(size.shape, dtype=np.uint64)
-        self.lat_threshold[lo:hi + 1] = np.floor(p_lat * 4294967296.0).astype(np.uint64)
+        self.lat_threshold[1:hi + 1] = np.floor(p_lat * 4294967296.0).astype(np.uint64)
         self.cap = smallest_count_at_or_above(phy["nu_cs"], self.M)
         mu = math.tan(math.radians(phy["repose_angle"]))
         self.dnu_lim = phy["nu_cs"] * mu / (1.0 + mu)
@@ -221,6 +231,7 @@ class Simulation:
         for _ in range(n):
             step = np.uint64(self.step_index)
             grain = None
+            p_max = 0.0
             for kind, axis, substep, lo, gid, need_low, need_high in self.schedule:
                 self._refresh_halo(axis, need_low, need_high)
                 if kind == GRAIN and grain is None:
@@ -228,18 +239,26 @@ class Simulation:
                 if lo.size == 0:
                     continue
                 if kind == VOID_VERTICAL:
-                    vertical_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
+                    p_max = max(p_max, vertical_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
                                      self.gshape, k0, k1, step, substep, self.cap,
                                      self.adv_scale, self.exponent, self.pow_neg_e,
-                                     self.inv_size_of_code)
+                                     self.inv_size_of_code))
                 elif kind == VOID_LATERAL:
                     lateral_substep(self.cells, self.counts, axis, lo, gid, self.owned,
                                     self.offset, self.gshape, k0, k1, step, substep, self.cap,
                                     self.grad_lim, self.lat_threshold)
                 else:
-                    grain_substep(self.cells, self.counts, lo, gid, self.owned, self.offset,
-                                  self.gshape, k0, k1, step, substep, grain[0], grain[1],
-                                  self._mix_power, self.size_of_code)
+                    p_max = max(p_max, grain_substep(self.cells, self.counts, lo, gid, self.owned,
+                                                     self.offset, self.gshape, k0, k1, step, substep,
+                                                     grain[0], grain[1], self._mix_power,
+                                                     self.size_of_code))
+            if self._check_probabilities:
+                p_max = self.decomp.comm.allreduce(p_max, op=MPI.MAX)
+                if p_max > 1.0:
+                    raise ProbabilityError(
+                        f"step {self.step_index}: a move needed probability {p_max:.4g} > 1: crushing made "
+                        f"grains smaller than the size range dt was chosen for; lower [physics] P_stab "
+                        f"(now {self.scene.data['physics']['P_stab']}) or dt, or raise [crushing] min_size")
             if self.scene.crushing:
                 self._crush(step)
             if self.outlet_columns.shape[0]:

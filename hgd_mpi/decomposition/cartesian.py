@@ -42,7 +42,8 @@ def choose_grid(size, shape):
     if best is None:
         raise DecompositionError(
             f"{size} ranks cannot share a lattice of {_describe(shape)}: "
-            f"there are more ranks than columns (at most {int(np.prod(shape))} ranks)")
+            f"there are more ranks than columns (at most {int(np.prod(shape))} "
+            f"rank{'s' if int(np.prod(shape)) > 1 else ''})")
     return best
 
 

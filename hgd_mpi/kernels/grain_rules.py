@@ -46,9 +46,12 @@ def grain_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape, key0,
                   step, substep, seg, mix, mix_power, size_of_code):
     """One sub-step of segregation + mixing over the pairs (pair_lo[p],
     pair_lo[p] + 1) along y.  seg and mix are indexed by the global y of the
-    lower cell.  Returns nothing; counts do not change (grains only swap)."""
+    lower cell.  Counts do not change (grains only swap).  Returns the largest
+    P_seg + P_mix used (checked by the driver when crushing can make sizes
+    outside the range dt was chosen for)."""
     M = cells.shape[3]
     c3 = np.uint64((STREAM_GRAIN << 24) | substep)
+    p_max = 0.0
     use_seg = False
     for j in range(seg.shape[0]):
         if seg[j] > 0.0:
@@ -90,7 +93,9 @@ def grain_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape, key0,
                         t = mix_threshold
                         if cb > ca:   # codes are ordered like sizes: larger grain below
                             t += seg_scale * (size_of_code[cb] - size_of_code[ca])
+                        p_max = max(p_max, t)
                         w = w0 if j == 0 else w1 if j == 1 else w2 if j == 2 else w3
                         if w < np.uint64(t):
                             lower[k] = ca
                             upper[k] = cb
+    return p_max / _TWO32

@@ -114,10 +114,10 @@ def _start(n_cand, binding, c0, hi, step, order_c3, key0, key1):
 def _vertical_pair(lower, upper, n_low, n_up, M, gid, key0, key1, step, c3,
                    order_c3, cap, adv_scale, exponent, pow_neg_e, inv_size, scratch):
     """Voids in `lower` swap with grains above them in `upper`.  Returns the
-    number of moves."""
+    number of moves and the largest P * 2**32 used."""
     n_cand, n_blocks = _candidates(lower, upper, M, scratch)
     if n_cand == 0:
-        return 0
+        return 0, 0.0
     # Harmonic mean size of the upper column: four partial sums in a fixed
     # order (the same bits on every rank, without one long dependency chain).
     s0 = s1 = s2 = s3 = 0.0
@@ -141,20 +141,23 @@ def _vertical_pair(lower, upper, n_low, n_up, M, gid, key0, key1, step, c3,
     cand, rand = scratch.cand, scratch.rand
     moves = 0
     filled = n_low
+    p_max = 0.0
     for t in range(n_cand):
         i = start + t
         if i >= n_cand:
             i -= n_cand
         k = cand[i]
         code = upper[k]
-        if rand[k] < np.uint64(a * pow_neg_e[code]):
+        p = a * pow_neg_e[code]
+        p_max = max(p_max, p)
+        if rand[k] < np.uint64(p):
             lower[k] = code
             upper[k] = 0
             moves += 1
             filled += 1
             if filled >= cap:
                 break
-    return moves
+    return moves, p_max
 
 
 @numba.njit(cache=True)
@@ -164,11 +167,13 @@ def vertical_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape,
     """Advection of voids upwards across the pairs (pair_lo[p], pair_lo[p]+1)
     along y.  pair_lo are local y indices, pair_gid the global y index of the
     lower cell.  cap = ceil(nu_cs*M): a column holding cap grains or more
-    receives none."""
+    receives none.  Returns the largest probability used (the driver checks
+    it when crushing can create sizes outside the range dt was chosen for)."""
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
     scratch = _new_scratch(M)
+    p_max = 0.0
     for p in range(pair_lo.shape[0]):
         lj = pair_lo[p]
         gy = pair_gid[p]
@@ -181,13 +186,15 @@ def vertical_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape,
                     continue
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
-                moved = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx],
-                                       n_low, n_up, M, gid, key0, key1, step, c3,
-                                       order_c3, cap, adv_scale, exponent,
-                                       pow_neg_e, inv_size, scratch)
+                moved, p_pair = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx],
+                                               n_low, n_up, M, gid, key0, key1, step, c3,
+                                               order_c3, cap, adv_scale, exponent,
+                                               pow_neg_e, inv_size, scratch)
+                p_max = max(p_max, p_pair)
                 if moved:
                     counts[lz, lj, lx] += moved
                     counts[lz, lj + 1, lx] -= moved
+    return p_max / _TWO32
 
 
 @numba.njit(inline="always", cache=True)

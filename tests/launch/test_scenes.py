@@ -16,9 +16,9 @@ def test_shipped_scene_is_valid(name):
     assert r.returncode == 0 and "ok; dt" in r.stdout, r.stderr
 
 
-def run_report(name, tmp_path):
+def run_report(name, tmp_path, ranks=2):
     out = tmp_path / name
-    r = mpirun(2, hgd("run", name, "--output", out, "--no-progress"), timeout=300)
+    r = mpirun(ranks, hgd("run", name, "--output", out, "--no-progress"), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "plots" / "report.json").read_text())
     assert (out / "plots" / report["plot"].split("/")[-1]).stat().st_size > 10000
@@ -45,3 +45,48 @@ def test_segregation_with_mixing_reaches_the_steady_balance(tmp_path):
     report = run_report("segregation_mixing", tmp_path)
     assert report["Peclet"] == pytest.approx(10, rel=0.01)
     assert report["final_L1_vs_steady"] <= 0.05
+
+
+def test_comminution_scene_grades_towards_a_fractal_gsd(tmp_path):
+    report = run_report("comminution", tmp_path, ranks=1)     # 0-D: one column, one rank
+    snaps = report["snapshots"]
+    sizes = [s["mean_size_m"] for s in snaps]
+    porosity = [s["porosity"] for s in snaps]
+    assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes          # grains only get smaller
+    assert all(b <= a + 1e-12 for a, b in zip(porosity, porosity[1:]))    # porosity falls with stress
+    dims = [s["fractal_dimension"] for s in snaps if s["sigma_Pa"] >= 2e7]
+    # The fines' fractal dimension settles (within 0.1 over 20-100 MPa);
+    # where it settles (about 2.9 here) is reported, not asserted.
+    assert max(dims) - min(dims) <= 0.1, dims
+
+
+def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
+    out = tmp_path / "avalanche"
+    r = mpirun(2, hgd("run", "avalanche", "--output", out, "--no-progress"), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import h5py
+    import numpy as np
+    with h5py.File(out / "snapshots.h5", "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        mean = f["mean_size"][n - 1, 0, :, 0]
+        assert f["broken"][n - 1] > 0
+    assert mean[:5].mean() < 0.6 * mean[-5:].mean()      # fines below, coarse on top
+    report = json.loads((out / "plots" / "report.json").read_text())
+    assert len(report["lognormal_fits"]) == 3
+    assert all(fit["max_cdf_misfit"] < 0.1 for fit in report["lognormal_fits"])
+
+
+def test_faulting_scene_comminutes_the_band_only(tmp_path):
+    out = tmp_path / "faulting"
+    r = mpirun(2, hgd("run", "faulting", "--output", out, "--no-progress"), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import h5py
+    with h5py.File(out / "snapshots.h5", "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        mean0 = f["mean_size"][0, 0, :, 0]
+        mean = f["mean_size"][n - 1, 0, :, 0]
+    ny = mean.size
+    band = slice(int(0.45 * ny), int(0.55 * ny))
+    outside = list(range(0, int(0.3 * ny))) + list(range(int(0.7 * ny), ny))
+    assert mean[band].mean() < 0.5 * mean0[band].mean()
+    assert abs(mean[outside].mean() / mean0[outside].mean() - 1) < 0.01
