@@ -157,6 +157,8 @@ SCHEMA = {
         "fragment_max": Key("float", 0.5, "", "upper end of X", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         "min_size": Key("float", 1e-6, "m", "grains at or below this size do not break",
                         lo=size_codes.MIN_SIZE, hi=1e3),
+        "porosity_initial": Key("float", 0.4, "", "initial porosity n0 of the sample, for the comminution "
+                                "report (its lattice holds the solids only)", lo=0.0, hi=1.0, hi_open=True),
         "porosity_ultimate": Key("float", 0.2, "", "porosity at the ultimate (fractal, D = 2.5) grading, for "
                                  "the comminution report's porosity n = n0 - (n0 - n_u) B_r", lo=0.0, hi=1.0,
                                  hi_open=True),

@@ -232,8 +232,7 @@ def comminution_report(h5_path, out_dir):
     f0 = _cumulative_by_mass(s0, grid)
     f_ult = (grid / d_max) ** (3 - 2.5)
     b_p = np.trapezoid(f_ult - f0, log_grid)
-    n0 = 1.0 - float(np.mean(codes[0] > 0))
-    n_u = cr["porosity_ultimate"]
+    n0, n_u = cr["porosity_initial"], cr["porosity_ultimate"]
     plt = _plt()
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
     rows = []

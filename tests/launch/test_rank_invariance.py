@@ -6,6 +6,8 @@ Each scene runs 300 steps (snapshots every 100, all compared) with
 2x2 and 1x4.  The scenes keep grains moving across every rank boundary:
 a bidisperse bed below nu_cs (walls), a periodic box, and a draining
 column with an outlet."""
+import itertools
+
 import numpy as np
 import pytest
 
@@ -140,60 +142,7 @@ nu = 0.55
         assert res["grains"].tobytes() == runs[0]["grains"].tobytes()
 
 
-GRAIN_SCENES = {  # each mechanism and their combinations
-    "segregation + inertial mixing, 1-D Bagnold flow": """
-[domain]
-shape = [45]
-M = 40
-[physics]
-void_migration = false
-P_stab = 0.4
-[grains]
-distribution = "bidisperse"
-sizes = [0.001, 0.003]
-[initial]
-kind = "filled"
-nu = 0.9
-[kinematics]
-profile = "bagnold"
-shear_rate = 30.0
-[segregation]
-S = 0.002
-[mixing]
-model = "shear_inertial"
-c = 0.5
-""",
-    "void migration + segregation + shear mixing, 2-D, time-dependent": """
-[domain]
-shape = [18, 13]
-M = 24
-[physics]
-nu_cs = 0.7
-alpha = 2.0
-[grains]
-distribution = "uniform"
-s_min = 0.001
-s_max = 0.003
-[initial]
-kind = "layers"
-[[initial.layers]]
-y = [0.0, 0.6]
-nu = 0.6
-[[initial.layers]]
-y = [0.6, 1.0]
-nu = 0.9
-[kinematics]
-profile = "linear"
-shear_rate = 5.0
-shear_rate_top = 20.0
-time = [0.0, 0.5, 2.0]
-time_factor = [0.0, 1.0, 0.3]
-[segregation]
-S = 0.002
-[mixing]
-model = "shear"
-c = 0.2
-""",
+GRAIN_SCENES = {  # named scenes in the style of the shipped ones
     "avalanche: crushing (lithostatic, strain hazard) + segregation + mixing, 1-D": """
 [domain]
 shape = [40]
@@ -223,6 +172,28 @@ stress = "lithostatic"
 sigma_ref = 500.0
 weibull_modulus = 3.0
 strain_hazard = 0.05
+""",
+    "segregation + inertial mixing, 1-D Bagnold flow": """
+[domain]
+shape = [45]
+M = 40
+[physics]
+void_migration = false
+P_stab = 0.4
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.003]
+[initial]
+kind = "filled"
+nu = 0.9
+[kinematics]
+profile = "bagnold"
+shear_rate = 30.0
+[segregation]
+S = 0.002
+[mixing]
+model = "shear_inertial"
+c = 0.5
 """,
     "compression: crushing (prescribed ramp) + void migration, 2-D": """
 [domain]
@@ -267,3 +238,66 @@ def test_grain_mechanisms_are_rank_invariant(name, tmp_path):
         assert res["lattice"].tobytes() == ref["lattice"].tobytes(), f"lattice differs for {key}"
         assert res["grains"].tobytes() == ref["grains"].tobytes()
         assert res["broken"].tobytes() == ref["broken"].tobytes()
+
+
+MECHANISMS = ("void_migration", "segregation", "mixing", "crushing")
+
+
+def combination_scene(on):
+    """A small 2-D scene running exactly the mechanisms in `on`."""
+    parts = ["""
+[domain]
+shape = [14, 11]
+M = 20
+boundary_x = "periodic"
+[physics]
+nu_cs = 0.75
+alpha = 2.0
+P_stab = 0.3
+void_migration = %s
+[grains]
+distribution = "uniform"
+s_min = 0.001
+s_max = 0.002
+[initial]
+kind = "layers"
+[[initial.layers]]
+y = [0.0, 0.5]
+nu = 0.95
+[[initial.layers]]
+y = [0.5, 1.0]
+nu = 0.6
+[kinematics]
+profile = "linear"
+shear_rate = 20.0
+shear_rate_top = 5.0
+""" % ("true" if "void_migration" in on else "false")]
+    if "segregation" in on:
+        parts.append("[segregation]\nS = 0.002\n")
+    if "mixing" in on:
+        parts.append("[mixing]\nmodel = \"shear\"\nc = 0.3\n")
+    if "crushing" in on:
+        parts.append("[crushing]\nstress = \"lithostatic\"\nsigma_ref = 300.0\nstrain_hazard = 0.05\n"
+                     "min_size = 0.0005\n")
+    return "".join(parts)
+
+
+COMBINATIONS = [c for n in range(1, 5) for c in itertools.combinations(MECHANISMS, n)]
+
+
+@pytest.mark.parametrize("on", COMBINATIONS, ids=["+".join(c) for c in COMBINATIONS])
+def test_every_combination_of_mechanisms_is_rank_invariant(on, tmp_path):
+    scene = write_scene(tmp_path / "c.toml", combination_scene(on) + COMMON.replace("steps = 300", "steps = 150"))
+    results = []
+    for ranks in (1, 2, 3):
+        out = tmp_path / f"out{ranks}"
+        r = mpirun(ranks, hgd("run", scene, "--output", out))
+        assert r.returncode == 0, r.stderr[-3000:]
+        results.append(read_run(out))
+    ref = results[0]
+    assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
+    if "crushing" in on:
+        assert ref["broken"][-1] > 0
+    for res in results[1:]:
+        for field in ("lattice", "grains", "outflow", "broken"):
+            assert res[field].tobytes() == ref[field].tobytes(), field

@@ -55,9 +55,10 @@ def test_comminution_scene_grades_towards_a_fractal_gsd(tmp_path):
     assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes          # grains only get smaller
     assert all(b <= a + 1e-12 for a, b in zip(porosity, porosity[1:]))    # porosity falls with stress
     dims = [s["fractal_dimension"] for s in snaps if s["sigma_Pa"] >= 2e7]
-    # The fines' fractal dimension settles (within 0.1 over 20-100 MPa);
-    # where it settles (about 2.9 here) is reported, not asserted.
+    # The fines settle (within 0.1 over 20-100 MPa) near the fractal
+    # dimension of breakage mechanics' ultimate grading, 2.5-2.6.
     assert max(dims) - min(dims) <= 0.1, dims
+    assert all(2.45 <= d <= 2.65 for d in dims), dims
 
 
 def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
