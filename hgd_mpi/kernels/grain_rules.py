@@ -19,26 +19,10 @@ import numba
 import numpy as np
 
 from ..rng import STREAM_GRAIN, philox4x32
+from .columns import column_sum
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
-
-
-@numba.njit(inline="always", cache=True)
-def _sum_sizes(col, M, size_of_code):
-    # Four partial sums in a fixed order: the same bits on every rank.
-    s0 = s1 = s2 = s3 = 0.0
-    k = 0
-    while k + 4 <= M:
-        s0 += size_of_code[col[k]]
-        s1 += size_of_code[col[k + 1]]
-        s2 += size_of_code[col[k + 2]]
-        s3 += size_of_code[col[k + 3]]
-        k += 4
-    while k < M:
-        s0 += size_of_code[col[k]]
-        k += 1
-    return (s0 + s1) + (s2 + s3)
 
 
 @numba.njit(cache=True)
@@ -72,7 +56,7 @@ def grain_substep(cells, counts, pair_lo, pair_gid, owned, offset, gshape, key0,
                     continue
                 lower = cells[lz, lj, lx]
                 upper = cells[lz, lj + 1, lx]
-                mean = (_sum_sizes(lower, M, size_of_code) + _sum_sizes(upper, M, size_of_code)) / (n_low + n_up)
+                mean = (column_sum(lower, M, size_of_code) + column_sum(upper, M, size_of_code)) / (n_low + n_up)
                 p_mix = a_mix * mean ** mix_power if a_mix > 0.0 else 0.0
                 seg_scale = a_seg / mean * _TWO32 if use_seg else 0.0
                 mix_threshold = p_mix * _TWO32

@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 from ..rng import STREAM_MOVE, STREAM_ORDER, philox4x32
+from .columns import column_sum
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
@@ -118,20 +119,7 @@ def _vertical_pair(lower, upper, n_low, n_up, M, gid, key0, key1, step, c3,
     n_cand, n_blocks = _candidates(lower, upper, M, scratch)
     if n_cand == 0:
         return 0, 0.0
-    # Harmonic mean size of the upper column: four partial sums in a fixed
-    # order (the same bits on every rank, without one long dependency chain).
-    s0 = s1 = s2 = s3 = 0.0
-    k = 0
-    while k + 4 <= M:
-        s0 += inv_size[upper[k]]
-        s1 += inv_size[upper[k + 1]]
-        s2 += inv_size[upper[k + 2]]
-        s3 += inv_size[upper[k + 3]]
-        k += 4
-    while k < M:
-        s0 += inv_size[upper[k]]
-        k += 1
-    harmonic_mean = n_up / ((s0 + s1) + (s2 + s3))
+    harmonic_mean = n_up / column_sum(upper, M, inv_size)
     # P(k) = (u dt/dy) (s_h / s_k)^e, scaled by 2**32 for the integer draw.
     a = adv_scale * harmonic_mean ** exponent * _TWO32
     c0 = gid & _MASK32

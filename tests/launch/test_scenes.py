@@ -16,10 +16,16 @@ def test_shipped_scene_is_valid(name):
     assert r.returncode == 0 and "ok; dt" in r.stdout, r.stderr
 
 
-def run_report(name, tmp_path, ranks=2):
+def run_scene(name, tmp_path, ranks=2):
+    """Run a shipped scene; return its output folder."""
     out = tmp_path / name
     r = mpirun(ranks, hgd("run", name, "--output", out, "--no-progress"), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
+    return out
+
+
+def run_report(name, tmp_path, ranks=2):
+    out = run_scene(name, tmp_path, ranks)
     report = json.loads((out / "plots" / "report.json").read_text())
     assert (out / "plots" / report["plot"].split("/")[-1]).stat().st_size > 10000
     return report
@@ -62,9 +68,7 @@ def test_comminution_scene_grades_towards_a_fractal_gsd(tmp_path):
 
 
 def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
-    out = tmp_path / "avalanche"
-    r = mpirun(2, hgd("run", "avalanche", "--output", out, "--no-progress"), timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    out = run_scene("avalanche", tmp_path)
     import h5py
     import numpy as np
     with h5py.File(out / "snapshots.h5", "r") as f:
@@ -78,9 +82,7 @@ def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
 
 
 def test_faulting_scene_comminutes_the_band_only(tmp_path):
-    out = tmp_path / "faulting"
-    r = mpirun(2, hgd("run", "faulting", "--output", out, "--no-progress"), timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    out = run_scene("faulting", tmp_path)
     import h5py
     with h5py.File(out / "snapshots.h5", "r") as f:
         n = int(f.attrs["n_snapshots"])
