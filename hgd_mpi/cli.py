@@ -1,9 +1,10 @@
 """Command line: ``hgd-mpi run SCENE`` (also ``python -m hgd_mpi``).
 
-Errors a user can make (scene, decomposition, output folder) are found
-identically on every rank; rank 0 prints one message and every rank exits
-with status 2.  Anything unexpected aborts the whole MPI job (status 1)
-so that no rank is left waiting in a collective.
+Exit status: 0 done; 2 a user error (scene, decomposition, output folder,
+checkpoint), found identically on every rank, one message from rank 0;
+3 stopped early by SIGTERM/SIGUSR1/SIGINT or --stop-after, with a
+checkpoint written (restart with --restart); 1 anything unexpected, which
+aborts the whole MPI job so that no rank is left waiting in a collective.
 """
 import argparse
 import sys
@@ -23,6 +24,14 @@ def _parser():
     r.add_argument("--grid", help="process grid PXxPY (2-D) or PY (1-D), overrides [decomposition] grid")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    r.add_argument("--restart", metavar="CHECKPOINT",
+                   help="continue from a checkpoint file, or from the newest good one in a folder "
+                        "(any rank count and process grid)")
+    r.add_argument("--checkpoint-every", type=int, metavar="STEPS", help="overrides [checkpoint] every_steps")
+    r.add_argument("--checkpoint-seconds", type=float, metavar="S", help="overrides [checkpoint] every_seconds")
+    r.add_argument("--checkpoint-keep", type=int, metavar="N", help="overrides [checkpoint] keep")
+    r.add_argument("--stop-after", type=int, metavar="STEPS",
+                   help="stop after this many steps, write a checkpoint and exit with status 3")
     c = sub.add_parser("check", help="check a scene and print what it derives (dt, probabilities)")
     c.add_argument("scene")
     sub.add_parser("keys", help="print the table of scene keys (markdown)")
@@ -52,6 +61,10 @@ def _overrides(args):
         except ValueError:
             grid = args.grid
         changes.setdefault("decomposition", {})["grid"] = grid
+    for option, key in (("checkpoint_every", "every_steps"), ("checkpoint_seconds", "every_seconds"),
+                        ("checkpoint_keep", "keep")):
+        if getattr(args, option) is not None:
+            changes.setdefault("checkpoint", {})[key] = getattr(args, option)
     return changes
 
 
@@ -78,7 +91,8 @@ def main(argv=None):
     from .config import SceneError, load_scene
     from .decomposition import DecompositionError
     from .io.snapshots import ParallelHDF5Missing
-    from .runner import OutputError, run_scene
+    from .io.checkpoint import CheckpointError
+    from .runner import EXIT_CHECKPOINTED, OutputError, StoppedWithCheckpoint, run_scene
     from .simulation import ProbabilityError
     try:
         scene = load_scene(_resolve_scene(args.scene))
@@ -97,10 +111,16 @@ def main(argv=None):
         changes = _overrides(args)
         if changes:
             scene = scene.with_changes(**changes)
+        if args.stop_after is not None and args.stop_after < 1:
+            raise SceneError(f"--stop-after {args.stop_after}: expected a number of steps >= 1")
         run_scene(scene, output=args.output, progress=False if args.no_progress else None,
-                  plots=False if args.no_plots else None, comm=comm)
+                  plots=False if args.no_plots else None, comm=comm, restart=args.restart,
+                  stop_after=args.stop_after)
         return 0
-    except (SceneError, DecompositionError, OutputError, ParallelHDF5Missing, ProbabilityError) as exc:
+    except StoppedWithCheckpoint:
+        return EXIT_CHECKPOINTED
+    except (SceneError, DecompositionError, OutputError, ParallelHDF5Missing, ProbabilityError,
+            CheckpointError) as exc:
         if rank == 0:
             print(f"hgd-mpi: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USER_ERROR

@@ -193,6 +193,14 @@ SCHEMA = {
                       "scenes; plots and report.json)",
                       choices=("none", "mixing", "segregation", "comminution", "profiles")),
     },
+    "checkpoint": {
+        "every_steps": Key("int", 0, "steps", "write a checkpoint every this many steps (0: never)",
+                           lo=0, hi=2**32 - 1),
+        "every_seconds": Key("float", 0.0, "s", "write a checkpoint every this much wall-clock time (0: never)",
+                             lo=0.0, hi=1e9),
+        "keep": Key("int", 3, "", "checkpoints kept (the oldest are deleted)", lo=1, hi=1000000),
+        "folder": Key("str", "checkpoints", "path", "where checkpoints go, relative to the output folder"),
+    },
     "decomposition": {
         "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D)",
                     lo=1, hi=2**31 - 1, length=(1, 2), default_text="fewest halo columns"),
@@ -492,6 +500,18 @@ class Scene:
     @property
     def steps(self):
         return self.data["run"]["steps"]
+
+    # Sections that say how a run is carried out, not what is simulated: a
+    # restart may change them.
+    RUN_SECTIONS = ("run", "decomposition", "checkpoint")
+
+    def model_differences(self, other):
+        """Names of the sections (besides RUN_SECTIONS) in which two scenes
+        differ, and 'seed' if their seeds differ."""
+        diff = [s for s in self.data if s not in self.RUN_SECTIONS and self.data[s] != other.data[s]]
+        if self.seed != other.seed:
+            diff.append("seed")
+        return diff
 
     def with_changes(self, **sections):
         """A new scene with some keys replaced: with_changes(run={"steps": 5})."""

@@ -1,8 +1,10 @@
 """A whole run: output folder, snapshots, progress bar, plots, summary."""
 import os
+import signal
 import time
 from pathlib import Path
 
+import numpy as np
 from mpi4py import MPI
 
 from .config import SceneError, load_scene
@@ -41,32 +43,85 @@ def snapshot_steps(steps, every):
     return marks
 
 
-def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=None, log=print):
+EXIT_CHECKPOINTED = 3     # stopped early (signal or --stop-after) with a checkpoint written
+
+
+class StoppedWithCheckpoint(Exception):
+    """The run stopped early after writing a checkpoint (every rank)."""
+
+    def __init__(self, step, path):
+        super().__init__(f"stopped at step {step}; checkpoint {path}")
+        self.step, self.path = step, path
+
+
+class _StopSignals:
+    """SIGTERM, SIGUSR1 (what Slurm and PBS send before the wall-time
+    limit) and SIGINT set a flag instead of killing the rank; the run loop
+    agrees on it across ranks at the next chunk boundary."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGINT)
+
+    def __init__(self):
+        self.received = None
+        self.previous = {}
+
+    def __enter__(self):
+        for sig in self.SIGNALS:
+            self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.received = signum
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=None, log=print,
+              restart=None, stop_after=None):
     """Run a scene to the end and write its output; returns a summary dict
-    (on every rank)."""
+    (on every rank).  restart: a checkpoint file or folder to continue from.
+    stop_after: stop (with a checkpoint) after this many steps of this call.
+    Raises StoppedWithCheckpoint when stopped early."""
+    from .io.checkpoint import choose_checkpoint, read_checkpoint, write_checkpoint
+    from .io.snapshots import resumable
+
     comm = MPI.COMM_WORLD if comm is None else comm
     scene = load_scene(scene)
-    run = scene.data["run"]
+    run, ckpt = scene.data["run"], scene.data["checkpoint"]
     require_parallel_h5py()
     folder = prepare_output(output or run["output"], comm)
     progress = run["progress"] if progress is None else progress
     plots = run["plots"] if plots is None else plots
     rank = comm.Get_rank()
+    ckpt_folder = folder / ckpt["folder"]
 
     t_start = time.perf_counter()
+    source = choose_checkpoint(restart, scene, comm, log) if restart else None
     sim = Simulation(scene, comm=comm, grid=grid)
+    if source is not None:
+        read_checkpoint(source, sim)
     t_setup = time.perf_counter() - t_start
+    start_step = sim.step_index
     if rank == 0:
         (folder / "scene.toml").write_text(scene.to_toml())
         log(f"hgd-mpi: {scene.source}: {scene.shape[2]} x {scene.shape[1]} cells x M = {scene.M}, "
             f"{sim.decomp.describe()}, dt = {scene.dt:.4g} s, {scene.steps} steps "
-            f"(max P_up = {scene.max_p_up:.3g}, max P_lat = {scene.max_p_lat:.3g})")
+            f"(max P_up = {scene.max_p_up:.3g}, max P_lat = {scene.max_p_lat:.3g})"
+            + (f"; restarted from {source} at step {start_step}" if source else ""))
     marks = snapshot_steps(scene.steps, run["snapshot_every"])
     h5_path = folder / "snapshots.h5"
-    writer = SnapshotWriter(h5_path, sim, len(marks))
-    times = []
-    t_io = 0.0
-    t_step = 0.0
+    resume_at = None
+    if source is not None:
+        resume_at = comm.bcast(resumable(h5_path, scene, len(marks), start_step, marks)
+                               if rank == 0 else None, root=0)
+        if resume_at is None:
+            # Not this run's file: a fresh one, from the restart step on.
+            marks = [start_step] + [m for m in marks if m > start_step]
+    writer = SnapshotWriter(h5_path, sim, len(marks), resume_at=resume_at)
+    times = [float(t) for t in writer.series["time"][:writer.count]] if resume_at else []
+    t_io = t_step = t_ckpt = 0.0
 
     def snapshot():
         nonlocal t_io
@@ -78,25 +133,75 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
                        scene.data["domain"]["cell_size"], times, len(marks))
         t_io += time.perf_counter() - t0
 
+    def checkpoint():
+        nonlocal t_ckpt
+        t0 = time.perf_counter()
+        path = write_checkpoint(ckpt_folder, sim, keep=ckpt["keep"])
+        t_ckpt += time.perf_counter() - t0
+        return path
+
+    def next_stop(step):
+        """The next step at which something must happen."""
+        stops = [m for m in marks if m > step] + [scene.steps]
+        if ckpt["every_steps"]:
+            stops.append((step // ckpt["every_steps"] + 1) * ckpt["every_steps"])
+        if stop_after is not None:
+            stops.append(start_step + stop_after)
+        return min(stops)
+
     bar = None
     if progress and rank == 0:
         from tqdm import tqdm
-        bar = tqdm(total=scene.steps, unit="step", mininterval=0.5, dynamic_ncols=True)
+        bar = tqdm(total=scene.steps, initial=start_step, unit="step", mininterval=0.5, dynamic_ncols=True)
+    last_ckpt_time = time.perf_counter()
+    stopped = None
+    flags = np.zeros(2, dtype=np.int64)
+    sig, due = 0, False
     try:
-        snapshot()
-        for target in marks[1:]:
-            t0 = time.perf_counter()
-            while sim.step_index < target:
-                chunk = min(target - sim.step_index, 50)
-                sim.step(chunk)
-                if bar is not None:
-                    bar.update(chunk)
-            t_step += time.perf_counter() - t0
-            snapshot()
+        with _StopSignals() as signals:
+            if resume_at is None:
+                snapshot()
+            while sim.step_index < scene.steps:
+                target = next_stop(sim.step_index)
+                t0 = time.perf_counter()
+                while sim.step_index < target:
+                    chunk = min(target - sim.step_index, 50)
+                    sim.step(chunk)
+                    if bar is not None:
+                        bar.update(chunk)
+                    # Agree on a signal (any rank) and on the wall-clock
+                    # checkpoint timer (rank 0's clock) at each chunk.
+                    due = bool(ckpt["every_seconds"]) and time.perf_counter() - last_ckpt_time >= ckpt["every_seconds"]
+                    flags[:] = (signals.received or 0, int(due) if rank == 0 else 0)
+                    comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
+                    sig, due = int(flags[0]), bool(flags[1])
+                    if sig or due:
+                        break
+                t_step += time.perf_counter() - t0
+                step = sim.step_index
+                if step in marks:
+                    snapshot()
+                want = (due or (ckpt["every_steps"] and step % ckpt["every_steps"] == 0) or sig
+                        or (stop_after is not None and step >= start_step + stop_after))
+                if want and step < scene.steps:
+                    path = checkpoint()
+                    last_ckpt_time = time.perf_counter()
+                    if sig or (stop_after is not None and step >= start_step + stop_after):
+                        stopped = (step, path, sig)
+                        break
+            if stopped is None and (ckpt["every_steps"] or ckpt["every_seconds"]):
+                checkpoint()            # the end state, so the run can be extended
     finally:
         if bar is not None:
             bar.close()
         writer.close()
+    if stopped is not None:
+        step, path, sig = stopped
+        if rank == 0:
+            why = f"signal {signal.Signals(sig).name}" if sig else f"--stop-after {stop_after}"
+            log(f"hgd-mpi: stopped at step {step} ({why}); checkpoint written to {path}; "
+                f"continue with --restart {path.parent}")
+        raise StoppedWithCheckpoint(step, path)
     diag = sim.diagnostics()
     written = []
     report = None
@@ -111,10 +216,12 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
         log(f"hgd-mpi: report in {folder / 'plots' / 'report.json'}" + (f": {figures}" if figures else ""))
     comm.Barrier()
     wall = time.perf_counter() - t_start
+    steps_run = scene.steps - start_step
     summary = {
-        "steps": scene.steps, "ranks": comm.Get_size(), "cells": scene.cells,
+        "steps": scene.steps, "steps_run": steps_run, "ranks": comm.Get_size(), "cells": scene.cells,
         "wall_seconds": wall, "setup_seconds": t_setup, "step_seconds": t_step, "io_seconds": t_io,
-        "cell_updates_per_second_per_core": (scene.cells * scene.steps / t_step / comm.Get_size()
+        "checkpoint_seconds": t_ckpt, "snapshot_bytes": writer.bytes_written,
+        "cell_updates_per_second_per_core": (scene.cells * steps_run / t_step / comm.Get_size()
                                              if t_step > 0 else float("nan")),
         "grains": diag["grains"], "outflow": diag["outflow"],
         "output": str(folder), "plots": [str(p) for p in written], "report": report,

@@ -265,6 +265,18 @@ class Simulation:
                 self.outflow_local += drain(self.cells, self.counts, self.outlet_columns)
             self.step_index += 1
 
+    def restore(self, step, outflow, broken, initial_grains, sigma_borne):
+        """Take over counters from a checkpoint whose lattice is already in
+        self.cells: integer totals go to rank 0, so global sums are exact."""
+        d = self.decomp
+        self.counts[d.owned_slices()] = np.count_nonzero(self.cells[d.owned_slices()], axis=-1)
+        self.step_index = step
+        self.outflow_local = outflow if d.rank == 0 else 0
+        self.broken_local = broken if d.rank == 0 else 0
+        self.initial_grains = initial_grains
+        if self.scene.crushing and sigma_borne is not None:
+            self._sigma_old = sigma_borne
+
     @property
     def time(self):
         return self.step_index * self.scene.dt

@@ -45,11 +45,22 @@ def require_parallel_h5py():
 class SnapshotWriter:
     """Collective writer; every method must be called on every rank."""
 
-    def __init__(self, path, sim, n_snapshots):
+    def __init__(self, path, sim, n_snapshots, resume_at=None):
+        """A new file with room for n_snapshots, or (resume_at = k) the
+        existing file continued from snapshot index k, as a restarted run
+        does when its snapshot file matches."""
         h5py = require_parallel_h5py()
         self.sim = sim
         d = sim.decomp
         self.path = str(path)
+        self.bytes_written = 0
+        if resume_at is not None:
+            self.file = h5py.File(self.path, "r+", driver="mpio", comm=d.comm)
+            f = self.file
+            self.lattice, self.nu, self.mean_size = f["lattice"], f["nu"], f["mean_size"]
+            self.series = {name: f[name] for name in ("step", "time", "grains", "outflow", "broken")}
+            self.count = resume_at
+            return
         self.file = h5py.File(self.path, "w", driver="mpio", comm=d.comm)
         f = self.file
         shape = tuple(d.shape)
@@ -72,7 +83,6 @@ class SnapshotWriter:
         f.attrs["size_code_rule"] = SIZE_CODE_RULE
         f.attrs["n_snapshots"] = 0
         self.count = 0
-        self.bytes_written = 0
 
     def write(self):
         """Append the simulation's current state as the next snapshot."""
@@ -99,3 +109,23 @@ class SnapshotWriter:
 
     def close(self):
         self.file.close()
+
+
+def resumable(path, scene, n_snapshots, step, marks):
+    """Index to continue `path` from, if it is this run's snapshot file and
+    holds every snapshot up to `step`; else None.  (Rank 0 only.)"""
+    import h5py
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT_NAME or f["lattice"].shape[0] != n_snapshots:
+                return None
+            from ..config import load_scene
+            if load_scene(str(f.attrs["scene"])).model_differences(scene):
+                return None
+            done = [m for m in marks if m <= step]
+            n = int(f.attrs["n_snapshots"])
+            if n < len(done) or list(f["step"][:len(done)]) != done:
+                return None
+            return len(done)
+    except (OSError, KeyError, ValueError):
+        return None
