@@ -22,7 +22,8 @@ say() { printf '[hgd-mpi setup] %s\n' "$*" >&2; }
 as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
 
 install_debian_packages() {
-    local pkgs=(libopenmpi-dev openmpi-bin libhdf5-openmpi-dev pkg-config)
+    # (shellcheck: the test suite checks the job scripts with it.)
+    local pkgs=(libopenmpi-dev openmpi-bin libhdf5-openmpi-dev pkg-config shellcheck)
     local missing=()
     for p in "${pkgs[@]}"; do
         dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
