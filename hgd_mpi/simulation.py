@@ -13,6 +13,7 @@ solid-fraction profile (for the lithostatic pressure): an allreduce of
 integer row counts, only when the mixing model or crushing uses it.
 """
 import math
+import time
 
 import numpy as np
 from mpi4py import MPI
@@ -74,6 +75,7 @@ class Simulation:
         self.step_index = 0
         self.outflow_local = 0
         self.broken_local = 0
+        self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
         if self.scene.crushing:
             self._build_crushing()
         # dt bounds the probabilities over the initial size range; crushing
@@ -219,11 +221,13 @@ class Simulation:
 
     # ---------------------------------------------------------- stepping
     def _refresh_halo(self, axis, low, high):
+        t0 = time.perf_counter()
         for index in exchange_axis(self.cells, self.decomp, axis, low, high):
             sl = [slice(None)] * 3
             sl[axis] = index
             sl = tuple(sl)
             self.counts[sl] = np.count_nonzero(self.cells[sl], axis=-1)
+        self.halo_seconds += time.perf_counter() - t0
 
     def step(self, n=1):
         """Advance n time steps."""
