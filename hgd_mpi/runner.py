@@ -44,6 +44,8 @@ def snapshot_steps(steps, every):
 
 
 EXIT_CHECKPOINTED = 3     # stopped early (signal or --stop-after) with a checkpoint written
+CHECK_SECONDS = 0.5       # stepping between agreements on signals and the checkpoint timer
+MAX_CHUNK = 200           # steps between those agreements at most
 
 
 class StoppedWithCheckpoint(Exception):
@@ -155,8 +157,9 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
         bar = tqdm(total=scene.steps, initial=start_step, unit="step", mininterval=0.5, dynamic_ncols=True)
     last_ckpt_time = time.perf_counter()
     stopped = None
-    flags = np.zeros(2, dtype=np.int64)
+    flags = np.zeros(3, dtype=np.int64)
     sig, due = 0, False
+    chunk_steps = 1
     try:
         with _StopSignals() as signals:
             if resume_at is None:
@@ -165,16 +168,22 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
                 target = next_stop(sim.step_index)
                 t0 = time.perf_counter()
                 while sim.step_index < target:
-                    chunk = min(target - sim.step_index, 50)
+                    # Chunks of about CHECK_SECONDS of stepping: a signal is
+                    # acted on within that time, at a step all ranks agree on.
+                    chunk = min(target - sim.step_index, chunk_steps)
+                    t_chunk = time.perf_counter()
                     sim.step(chunk)
+                    per_step = (time.perf_counter() - t_chunk) / chunk
                     if bar is not None:
                         bar.update(chunk)
-                    # Agree on a signal (any rank) and on the wall-clock
-                    # checkpoint timer (rank 0's clock) at each chunk.
+                    # One collective per chunk: a signal on any rank, and rank
+                    # 0's checkpoint timer and next chunk length.
                     due = bool(ckpt["every_seconds"]) and time.perf_counter() - last_ckpt_time >= ckpt["every_seconds"]
-                    flags[:] = (signals.received or 0, int(due) if rank == 0 else 0)
+                    flags[:] = (signals.received or 0, int(due), max(1, min(MAX_CHUNK, int(CHECK_SECONDS / max(per_step, 1e-9)))))
+                    if rank != 0:
+                        flags[1:] = 0
                     comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
-                    sig, due = int(flags[0]), bool(flags[1])
+                    sig, due, chunk_steps = int(flags[0]), bool(flags[1]), int(flags[2])
                     if sig or due:
                         break
                 t_step += time.perf_counter() - t0

@@ -3,7 +3,7 @@ on any number of ranks and any process grid.
 
     /lattice         uint16  (nz, ny, nx, M)   written collectively, a block per rank
     /sigma_borne     float64 (ny,)             crushing: the stress each row has borne
-    attrs: format = "hgd_mpi-checkpoint", format_version, step, seed,
+    attrs: format = "hgd_mpi-checkpoint", format_version, step, time, seed,
            scene (TOML), shape, M, outflow, broken, initial_grains, complete
 
 The counter-based generator has no state, so nothing else is needed.  A
@@ -56,6 +56,7 @@ def write_checkpoint(folder, sim, keep=3):
         f.attrs["format"] = FORMAT_NAME
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["step"] = sim.step_index
+        f.attrs["time"] = sim.time
         f.attrs["seed"] = np.uint64(sim.scene.seed)
         f.attrs["scene"] = sim.scene.to_toml()
         f.attrs["shape"] = np.array(d.shape, dtype=np.int64)
