@@ -228,6 +228,7 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
     steps_run = scene.steps - start_step
     summary = {
         "steps": scene.steps, "steps_run": steps_run, "ranks": comm.Get_size(), "cells": scene.cells,
+        "grid": "x".join(str(sim.decomp.dims[a]) for a in (2, 1, 0) if scene.shape[a] > 1) or "1",
         "wall_seconds": wall, "setup_seconds": t_setup, "step_seconds": t_step, "io_seconds": t_io,
         "checkpoint_seconds": t_ckpt, "snapshot_bytes": writer.bytes_written,
         "halo_seconds": comm.allreduce(sim.halo_seconds, op=MPI.MAX), "snapshots": writer.count,

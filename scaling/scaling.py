@@ -95,7 +95,7 @@ def main():
             base = base or rate
             per_snapshot = s["io_seconds"] / max(s["snapshots"], 1)
             row = {
-                "series": series, "ranks": ranks, "cells": s["cells"], "steps": s["steps"],
+                "series": series, "ranks": ranks, "grid": s["grid"], "cells": s["cells"], "steps": s["steps"],
                 "wall_seconds": round(s["wall_seconds"], 3), "step_seconds": round(s["step_seconds"], 3),
                 "cell_updates_per_second_per_core": round(rate),
                 "parallel_efficiency": round(rate / base, 4),

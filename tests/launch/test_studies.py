@@ -22,6 +22,8 @@ def test_scaling_study_writes_csv_and_plot(tmp_path):
         assert float(r["cell_updates_per_second_per_core"]) > 0 and float(r["io_write_MB_per_s"]) > 0
         assert 0 < float(r["io_fraction_at_1_per_100_steps"]) < 1
     assert int(rows[3]["cells"]) == 2 * int(rows[2]["cells"])          # weak: cells grow with ranks
+    # Process grid, x by y: 40 x 200 columns are cut across y (40-column faces).
+    assert [r["grid"] for r in rows] == ["1x1", "1x2", "1x1", "1x2"]
     assert float(rows[1]["halo_seconds"]) > 0 and float(rows[0]["parallel_efficiency"]) == 1.0
     assert (tmp_path / "scaling.png").stat().st_size > 10000
 
