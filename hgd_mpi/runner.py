@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from .config import SceneError, load_scene
+from .config import load_scene
 from .io import SnapshotWriter, require_parallel_h5py, write_xdmf
 from .simulation import Simulation
 

@@ -19,7 +19,7 @@ import numpy as np
 from mpi4py import MPI
 
 from . import sizes as size_codes
-from .config import cells_in, load_scene
+from .config import load_scene
 from .decomposition import CartesianDecomposition, exchange_axis
 from .initial import fill_initial
 from . import kinematics

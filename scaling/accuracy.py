@@ -19,7 +19,6 @@ a floor set by dt (P_stab).  One rank.
 """
 import argparse
 import csv
-import math
 import time
 from pathlib import Path
 

@@ -1,6 +1,4 @@
 """Cartesian block decomposition of the (z, y, x) lattice over MPI ranks."""
-import itertools
-
 import numpy as np
 from mpi4py import MPI
 

@@ -1,6 +1,5 @@
 """Outlets: grains in the outlet cells are removed after every step."""
 import numba
-import numpy as np
 
 
 @numba.njit(cache=True)

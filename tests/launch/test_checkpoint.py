@@ -6,14 +6,13 @@ checkpoint files give one clear message, status 2, and no hang."""
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import h5py
 import numpy as np
 import pytest
 
-from .mpijobs import REPO, hgd, mpi_env, mpirun, read_run, write_scene
+from .mpijobs import hgd, mpi_env, mpirun, read_run, write_scene
 
 # Every mechanism and an outlet, so that every counter has to survive.
 SCENE = """
@@ -161,8 +160,7 @@ def rank_pids(out, launcher):
 
 
 @pytest.mark.parametrize("how", ["SIGTERM to every rank", "SIGUSR1 to mpirun"])
-def test_signal_stops_with_a_checkpoint_and_restart_matches(how, reference, tmp_path):
-    _, ref_short = reference
+def test_signal_stops_with_a_checkpoint_and_restart_matches(how, tmp_path):
     # A longer run, so the signal lands mid-run; its reference is computed here.
     long_scene = write_scene(tmp_path / "long.toml", SCENE.replace("steps = 240", "steps = 3000")
                              .replace("snapshot_every = 40", "snapshot_every = 500"))

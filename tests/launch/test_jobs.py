@@ -1,7 +1,6 @@
 """Job scripts, as far as this machine allows: shell syntax, dry runs that
 print what they would submit, and the local launcher for real under
 mpirun -n 2 (including its restart from checkpoints)."""
-import os
 import shutil
 import subprocess
 

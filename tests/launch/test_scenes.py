@@ -3,6 +3,7 @@ references they are compared with."""
 import json
 import subprocess
 
+import h5py
 import pytest
 
 from hgd_mpi.scenes import shipped_scenes
@@ -69,8 +70,6 @@ def test_comminution_scene_grades_towards_a_fractal_gsd(tmp_path):
 
 def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
     out = run_scene("avalanche", tmp_path)
-    import h5py
-    import numpy as np
     with h5py.File(out / "snapshots.h5", "r") as f:
         n = int(f.attrs["n_snapshots"])
         mean = f["mean_size"][n - 1, 0, :, 0]
@@ -83,7 +82,6 @@ def test_avalanche_scene_crushes_at_the_base_and_segregates(tmp_path):
 
 def test_faulting_scene_comminutes_the_band_only(tmp_path):
     out = run_scene("faulting", tmp_path)
-    import h5py
     with h5py.File(out / "snapshots.h5", "r") as f:
         n = int(f.attrs["n_snapshots"])
         mean0 = f["mean_size"][0, 0, :, 0]

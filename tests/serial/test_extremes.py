@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hgd_mpi import SceneError, Simulation, load_scene, sizes_from_codes
-from hgd_mpi.kinematics import interface_heights, mixing_size_power
+from hgd_mpi.kinematics import mixing_size_power
 
 ALL = {
     "kinematics": {"profile": "bagnold", "shear_rate": 20.0},

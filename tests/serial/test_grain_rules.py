@@ -115,7 +115,7 @@ def test_segregation_follows_gray_thornton():
     P_seg <= 0.05.  Gray & Thornton (constant S_eff = S gamma_dot (s_l -
     s_s)/s_mean0): a lower shock rising at S_eff phi0, an upper one falling
     at S_eff (1 - phi0), complete at h / S_eff."""
-    ny, M, r, S, gd = 100, 400, 1.2, 0.01, 10.0
+    ny, M, S, gd = 100, 400, 0.01, 10.0
     sim = Simulation(column_scene(ny, M, physics={"P_stab": 0.05},
                                   grains={"distribution": "bidisperse", "sizes": [1e-3, 1.2e-3]},
                                   kinematics={"profile": "constant", "shear_rate": gd},
