@@ -122,6 +122,7 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
             # Not this run's file: a fresh one, from the restart step on.
             marks = [start_step] + [m for m in marks if m > start_step]
     writer = SnapshotWriter(h5_path, sim, len(marks), resume_at=resume_at)
+    mark_set = set(marks)
     times = [float(t) for t in writer.series["time"][:writer.count]] if resume_at else []
     t_io = t_step = t_ckpt = 0.0
 
@@ -188,7 +189,7 @@ def run_scene(scene, output=None, progress=None, plots=None, comm=None, grid=Non
                         break
                 t_step += time.perf_counter() - t0
                 step = sim.step_index
-                if step in marks:
+                if step in mark_set:
                     snapshot()
                 want = (due or (ckpt["every_steps"] and step % ckpt["every_steps"] == 0) or sig
                         or (stop_after is not None and step >= start_step + stop_after))
