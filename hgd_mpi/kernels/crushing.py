@@ -63,6 +63,8 @@ def crush_step(cells, owned, offset, gshape, key0, key1, step, static, flow, vol
                 gid = (np.uint64(gz) * np.uint64(gshape[1]) + np.uint64(gy)) * np.uint64(gshape[2]) + np.uint64(gx)
                 c0 = gid & _MASK32
                 hi = (gid >> np.uint64(32)) << np.uint64(16)
+                block = -1
+                w0 = w1 = w2 = w3 = np.uint64(0)
                 for k in range(M):
                     code = start[k]
                     if code <= min_code:          # voids (0) and grains at the minimum size
@@ -80,9 +82,11 @@ def crush_step(cells, owned, offset, gshape, key0, key1, step, static, flow, vol
                     if dh <= 0.0:
                         continue
                     threshold = np.uint64(-math.expm1(-dh) * _TWO32)
-                    w = philox4x32(c0, hi | np.uint64(k >> 2), step, c3_break, key0, key1)
+                    if (k >> 2) != block:       # one Philox call per block of four k
+                        block = k >> 2
+                        w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(block), step, c3_break, key0, key1)
                     j = k & 3
-                    word = w[0] if j == 0 else w[1] if j == 1 else w[2] if j == 2 else w[3]
+                    word = w0 if j == 0 else w1 if j == 1 else w2 if j == 2 else w3
                     if word < threshold:
                         v = philox4x32(c0, hi | np.uint64(k >> 2), step, c3_size, key0, key1)
                         u = uniform01(v[0] if j == 0 else v[1] if j == 1 else v[2] if j == 2 else v[3])
