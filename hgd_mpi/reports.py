@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import load_scene
-from .kinematics import interface_heights, mixing_coefficient, shear_rate
+from .kinematics import interface_heights, mixing_coefficient, mixing_size_power, shear_rate
 from .sizes import decode
 
 
@@ -99,7 +99,6 @@ def mixing_report(h5_path, out_dir):
     sizes = decode(lattice[0])
     s_mean = sizes[sizes > 0].mean()
     gd = shear_rate(sc.data["kinematics"], interface_heights(ny))
-    from .kinematics import mixing_size_power
     a = mixing_coefficient(sc.data["mixing"], gd, np.zeros(ny), sc.data["kinematics"]["density"], sc.dt, dy)
     p = a * s_mean ** mixing_size_power(sc.data["mixing"]["model"])
     exact = exact_mixing_recursion(c[0], p, int(steps[-1]))

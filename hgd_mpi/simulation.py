@@ -76,6 +76,7 @@ class Simulation:
         self.outflow_local = 0
         self.broken_local = 0
         self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
+        self._row_cache = None          # see _row_profile
         if self.scene.crushing:
             self._build_crushing()
         # dt bounds the probabilities over the initial size range; crushing
@@ -86,20 +87,23 @@ class Simulation:
 
     # ---------------------------------------------------------- set-up
     def _build_tables(self):
+        """Size tables (every mechanism) and the void-migration tables and
+        gates (only when void migration runs)."""
         sc, phy = self.scene, self.scene.data["physics"]
         dx = sc.data["domain"]["cell_size"]
         size = size_codes.size_table()
         self.size_of_code = size
         self.inv_size_of_code = size_codes.inverse_size_table()
+        if not sc.void_migration:
+            return
         e = phy["segregation_exponent"]
         self.exponent = float(e)
         self.pow_neg_e = np.zeros_like(size)
         self.pow_neg_e[1:] = size[1:] ** (-e)
         self.adv_scale = sc.u * sc.dt / dx          # P_up = adv_scale (s_h / s)^e
-        # floor(P_lat * 2**32) for the codes of the scene's size range (no
-        # other code can occur); the draw is an integer comparison.
-        # (Codes below s_min occur once crushing makes fines; P_lat ~ s is
-        # then smaller still.  No code above s_max can occur.)
+        # floor(P_lat * 2**32) for every code up to s_max (no larger grain
+        # can occur; smaller ones appear when crushing makes fines, and P_lat
+        # ~ s is smaller for them); the draw is an integer comparison.
         hi = int(size_codes.encode(sc.s_max))
         p_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[1:hi + 1]
         self.lat_threshold = np.zeros(size.shape, dtype=np.uint64)
@@ -173,7 +177,11 @@ class Simulation:
     def _row_profile(self):
         """(nu of each global row averaged over x and z, lithostatic pressure
         at each interface).  Collective; integer row counts are summed over
-        ranks, so every rank computes the same bits."""
+        ranks, so every rank computes the same bits.  Within a step the grain
+        rules and crushing share one evaluation (grain swaps and crushing do
+        not change the counts); anything that changes counts clears it."""
+        if self._row_cache is not None:
+            return self._row_cache
         d, sc = self.decomp, self.scene
         rows = np.zeros(sc.shape[1], dtype=np.int64)
         owned = self.counts[d.owned_slices()]
@@ -182,7 +190,8 @@ class Simulation:
         nu_row = rows / (sc.shape[0] * sc.shape[2] * self.M)
         above = np.concatenate([np.cumsum(nu_row[::-1])[::-1][1:], [0.0]])
         dy = sc.data["domain"]["cell_size"]
-        return nu_row, sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * dy * above
+        self._row_cache = nu_row, sc.data["kinematics"]["density"] * sc.data["physics"]["g"] * dy * above
+        return self._row_cache
 
     def lithostatic_pressure(self):
         """Pressure [Pa] at every interface j (between global rows j and j+1):
@@ -234,6 +243,8 @@ class Simulation:
         k0, k1 = self.key
         for _ in range(n):
             step = np.uint64(self.step_index)
+            # Void migration moves grains between rows: a new profile.
+            self._row_cache = None
             grain = None
             p_max = 0.0
             for kind, axis, substep, lo, gid, need_low, need_high in self.schedule:
@@ -267,6 +278,7 @@ class Simulation:
                 self._crush(step)
             if self.outlet_columns.shape[0]:
                 self.outflow_local += drain(self.cells, self.counts, self.outlet_columns)
+            self._row_cache = None          # the outlet and the next step change counts
             self.step_index += 1
 
     def restore(self, step, outflow, broken, initial_grains, sigma_borne):
@@ -274,6 +286,7 @@ class Simulation:
         self.cells: integer totals go to rank 0, so global sums are exact."""
         d = self.decomp
         self.counts[d.owned_slices()] = np.count_nonzero(self.cells[d.owned_slices()], axis=-1)
+        self._row_cache = None
         self.step_index = step
         self.outflow_local = outflow if d.rank == 0 else 0
         self.broken_local = broken if d.rank == 0 else 0
