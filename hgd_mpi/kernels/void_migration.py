@@ -20,6 +20,11 @@ comes first is drawn per step (rng.step_bit).  Their pairs are disjoint
 columns; the angle-of-repose gate of a pair at row j reads the counts of
 both columns in rows j-2 .. j+2 as they were at the start of the
 sub-step, so each pair's decisions are independent of the other pairs'.
+With `stability = "surface"` a pair whose window lies inside the bulk
+(no row of it below half the cap in either column, none below the floor)
+skips that gate: each grain with a void beside it moves across with
+P_lat, in both directions at once (the back direction draws with bit 23
+of the sub-step field set).
 
 The gates (nu_cs, and the angle-of-repose threshold for sideways moves)
 are checked against the moves a pair accepts, so a pair never overshoots
@@ -341,6 +346,53 @@ def _gate(a, b, cap, threshold):
     return sign * (s - threshold)
 
 
+@numba.njit(inline="always", cache=True)
+def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+    """Is the sideways pair at row w of `wide` inside the bulk (docs/model.md,
+    "Stability models")?  Every row j-2 .. j+2 of both columns holds at least
+    bulk_min grains (no free surface in the window; rows above a top wall
+    read as empty), and the window does not reach below a floor: floor_rows
+    > 0 is the first row of wide that lies above the floor plus two."""
+    if w < floor_rows:
+        return False
+    for i in range(5):
+        if wide[z, w + i - 2, x] < bulk_min or wide[z2, w + i - 2, x2] < bulk_min:
+            return False
+    return True
+
+
+@numba.njit(inline="always", cache=True)
+def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, c3, order_c3, back_c3, back_order_c3,
+               cap, lat_threshold, every_layer, scratch, back):
+    """Free sideways diffusion inside the bulk: every grain of either column
+    with a void beside it moves across with P_lat of its size, each column
+    receiving at most what keeps it below the cap.  The two directions take
+    disjoint layers, both found from the cells at the start of the pair, and
+    draw on separate counters.  Returns the grains moved a -> b and b -> a."""
+    n_ab = _candidates(b, a, every_layer, M, scratch)
+    n_ba = _candidates(a, b, every_layer, M, back)
+    c0 = gid & _MASK32
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    acc_ab = 0
+    if n_ab:
+        _draw_words(n_ab, c0, hi, step, c3, key0, key1, scratch)
+        for i in range(n_ab):
+            acc_ab = _accept(i, np.float64(lat_threshold[a[scratch.cand[i]]]), acc_ab, scratch)
+    acc_ba = 0
+    if n_ba:
+        _draw_words(n_ba, c0, hi, step, back_c3, key0, key1, back)
+        for i in range(n_ba):
+            acc_ba = _accept(i, np.float64(lat_threshold[b[back.cand[i]]]), acc_ba, back)
+    moved_ab = 0
+    moved_ba = 0
+    # (A column can hold more than the cap from the start: it receives nothing.)
+    if acc_ab and n_b < cap:
+        moved_ab = _move(a, b, acc_ab, cap - n_b, n_ab, c0, hi, step, order_c3, key0, key1, scratch)
+    if acc_ba and n_a < cap:
+        moved_ba = _move(b, a, acc_ba, cap - n_a, n_ba, c0, hi, step, back_order_c3, key0, key1, back)
+    return moved_ab, moved_ba
+
+
 @numba.njit(cache=True)
 def lateral_substep(block, axis, pairs, draw, params):
     """Sideways diffusion across pairs (pair_lo[p], pair_lo[p]+1) along axis
@@ -352,16 +404,24 @@ def lateral_substep(block, axis, pairs, draw, params):
     block's cell (z, y, x) at the start of the sub-step, for the rows of
     the block and two more on each side along y (the gate reads two rows
     either side; beyond a wall they read as the floor below and empty
-    above).  Returns the number of moves."""
+    above); bulk = (bulk_min, floor_rows): a pair inside the bulk
+    (_in_bulk; bulk_min > M: never) skips the angle-of-repose gate and
+    diffuses freely in both directions (_free_pair).  Returns the number
+    of moves."""
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, thresholds, lat_threshold, rows = params
+    cap, thresholds, lat_threshold, rows, bulk = params
     wide, shift = rows
+    bulk_min, floor_rows = bulk
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    # The second direction of a free pair: bit 23 of the sub-step field.
+    back_c3 = c3 | np.uint64(1 << 23)
+    back_order_c3 = order_c3 | np.uint64(1 << 23)
     scratch = _new_scratch(M)
+    back = _new_scratch(M)
     # The two axes that are not `axis`, in (z, y, x) order.
     a0 = 1 if axis == 0 else 0
     a1 = 1 if axis == 2 else 2
@@ -384,6 +444,17 @@ def lateral_substep(block, axis, pairs, draw, params):
                 n_b = wide[z2, w, x2]
                 # Nothing moves between two empty cells or two full ones.
                 if (n_a == 0 and n_b == 0) or (n_a >= cap and n_b >= cap):
+                    continue
+                if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+                    gz = pair_gid[p] if axis == 0 else offset[0] + z - owned[0, 0]
+                    gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
+                    gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
+                    ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
+                                        step, c3, order_c3, back_c3, back_order_c3, cap, lat_threshold,
+                                        every_layer, scratch, back)
+                    counts[z, y, x] += ba - ab
+                    counts[z2, y2, x2] += ab - ba
+                    total += ab + ba
                     continue
                 # The window's mass difference first: in a bed below the
                 # angle of repose it is within the threshold, and no more is read.

@@ -11,7 +11,9 @@ holds (docs/model.md, "Void migration").
     a sideways move at row j only while the two columns' grains in rows
     j-2 .. j+2 differ by more than T(x) = floor((x+1) q) - floor(x q),
     q = cap tan(phi), from the fuller side, and at a surface on one row of
-    the pair only (docs/model.md, "Angle of repose"; the kernel's _gate).
+    the pair only (docs/model.md, "Angle of repose"; the kernel's _gate);
+    "surface": a pair whose window rows all hold >= ceil(cap/2) grains in
+    both columns, away from the floor, skips that gate (the kernel's _in_bulk)
 
 Sub-steps 0, 1: y pairs, each block of four k-layers on a parity drawn per
 step (first one parity, then the other); 2, 3: x pairs (2-D), the order of
@@ -53,6 +55,14 @@ def repose_thresholds(cap, phi_degrees, n):
     q = float(f"{cap * math.tan(math.radians(phi_degrees)):.12g}")
     edges = np.floor(np.arange(n + 1, dtype=np.float64) * q + 1e-9).astype(np.int64)
     return np.diff(edges)
+
+
+def bulk_min_grains(cap):
+    """The fewest grains every row of a sideways pair's window must hold, in
+    both columns, for the pair to lie inside the bulk ("surface" stability):
+    half the cap, the level at which hgd_mpi.deposit puts a free surface
+    (nu = nu_cs / 2).  A row below it is at or above a surface."""
+    return (cap + 1) // 2
 
 
 # The gate reads two rows either side of a pair; a slope it can measure has
@@ -166,6 +176,10 @@ class VoidMigration(Mechanism):
                      lo=0.0, lo_open=True, hi=1.0),
         "repose_angle": Key("float", 30.0, "degrees", "imposed angle of repose phi", lo=0.0, hi=90.0, hi_open=True),
         "segregation_exponent": Key("float", 1.0, "", "e in P_up = (u dt/dy) (s_h/s)^e", lo=0.0, hi=10.0),
+        "stability": Key("choice", "surface", "", "where the angle-of-repose gate acts: \"surface\": at free "
+                         "surfaces and walls only, grains inside the bulk diffuse sideways freely; "
+                         "\"gradient\": at every pair (docs/model.md, \"Stability models\")",
+                         choices=("surface", "gradient")),
         "void_migration": Key("bool", True, "", "run void migration (advection, diffusion, gates); "
                               "false for scenes with prescribed kinematics only"),
     }
@@ -239,7 +253,23 @@ class VoidMigration(Mechanism):
         self._first = (self.cap, self.pow_neg_e, self.drift_scale, False)
         self._second = (self.cap, self.pow_neg_e, self.drift_scale, True)
         self._lateral = (self.cap, self.thresholds, self.lat_threshold,
-                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])))
+                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])), self._bulk_rule())
+
+    def _bulk_rule(self):
+        """(bulk_min, floor_rows) for the kernel's _in_bulk: a pair is inside
+        the bulk when every row of its window, in both columns, holds at
+        least bulk_min grains and the window stays above the floor (rows of
+        wide below floor_rows reach below it); bulk_min = M + 1 turns free
+        diffusion off ("gradient")."""
+        M = self.scene.M
+        if self.scene.data["physics"]["stability"] == "gradient":
+            return (np.int64(M + 1), np.int64(0))
+        bulk_min = bulk_min_grains(self.cap)
+        d = self.sim.decomp
+        # wide[:, w] holds global row w - 2 + offset: the window of row w
+        # reaches below the floor when w - 2 + offset < 2.
+        floor_rows = -(1 << 62) if self.scene.periodic[Y_AXIS] else 4 - d.offset[Y_AXIS]
+        return (np.int64(bulk_min), np.int64(floor_rows))
 
     def _wide_rows(self):
         """Set up self.wide's fixed rows: beyond a wall the rows read as the
