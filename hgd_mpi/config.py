@@ -104,8 +104,8 @@ CORE_SCHEMA = {
         "plots": Key("bool", True, "", "write PNG maps/profiles at the end"),
         "progress": Key("bool", True, "", "progress bar on rank 0"),
         "report": Key("choice", "none", "", "compare the run with its reference solution (1-D and 0-D "
-                      "scenes; plots and report.json)",
-                      choices=("none", "mixing", "segregation", "comminution", "profiles")),
+                      "scenes; silo: the discharge rate of a 2-D silo; plots and report.json)",
+                      choices=("none", "mixing", "segregation", "comminution", "profiles", "silo")),
     },
     "checkpoint": {
         "every_steps": Key("int", 0, "steps", "write a checkpoint every this many steps (0: never)",

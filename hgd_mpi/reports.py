@@ -8,6 +8,8 @@ HDF5 file after the run.
     segregation  bidisperse column: the small-grain fraction against the
                  Gray-Thornton shock solution (no mixing) or the steady
                  segregation-diffusion balance (with mixing)
+    silo         2-D silo with an outlet: the discharge rate W(t), W over the
+                 quarters of the deep period against 5 %, the flowing zone
 """
 import json
 import math
@@ -286,3 +288,110 @@ def profiles_report(h5_path, out_dir):
 
 
 REPORTS.update(comminution=comminution_report, profiles=profiles_report)
+
+
+def silo_report(h5_path, out_dir):
+    """Silo discharge (scenes silo, silo_reference): the discharge rate W(t)
+    from the outflow counter between snapshots; the deep period, while the
+    fill height (grains / (nx cap), cells) stays above twice the width, cut
+    into four quarters of whole snapshot intervals, with W of each against
+    the 5 % criterion; and the width of the flowing zone (the lateral
+    standard deviation of the time-mean deficit nu_cs - nu over the deep
+    period) at heights of 1/2, 1 and 3/2 widths."""
+    import h5py
+    from .mechanisms.void_migration import smallest_count_at_or_above
+    with h5py.File(h5_path, "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        scene = load_scene(str(f.attrs["scene"]))
+        times = np.asarray(f["time"][:n])
+        outflow = np.asarray(f["outflow"][:n], dtype=np.float64)
+        grains = np.asarray(f["grains"][:n], dtype=np.float64)
+        _, ny, nx = scene.shape
+        nu_cs = scene.data["physics"]["nu_cs"]
+        cap = smallest_count_at_or_above(nu_cs, scene.M)
+        height = grains / (nx * cap)               # fill height in cells
+        deep = int(np.sum(height > 2 * nx))        # snapshots 0 .. deep-1 are deep
+        per_quarter = max(deep - 1, 0) // 4        # whole intervals in each quarter
+        deficit = np.zeros((ny, nx))
+        for t in range(min(deep, 4 * per_quarter + 1)):
+            deficit += np.clip(nu_cs - np.asarray(f["nu"][t, 0], dtype=np.float64), 0.0, None)
+        last = np.asarray(f["nu"][n - 1, 0], dtype=np.float64)
+    dt_snap = np.diff(times)
+    W = np.diff(outflow) / np.where(dt_snap > 0, dt_snap, np.nan)        # grains per second
+    result = {"report": "silo", "stability": scene.data["physics"]["stability"], "width_cells": nx,
+              "deep_until_s": float(times[deep - 1]) if deep else 0.0, "criterion": 0.05}
+    quarters = []
+    if per_quarter >= 1:
+        for q in range(4):
+            a, b = q * per_quarter, (q + 1) * per_quarter
+            quarters.append((outflow[b] - outflow[a]) / (times[b] - times[a]))
+        mean = float(np.mean(quarters))
+        spread = max(abs(w / mean - 1.0) for w in quarters)
+        result.update({f"W_quarter_{q + 1}_grains_per_s": float(w) for q, w in enumerate(quarters)})
+        result["W_quarter_spread"] = float(spread)
+        result["W_steady"] = bool(spread <= 0.05)
+    x = np.arange(nx) + 0.5
+    widths = {}
+    for frac in (0.5, 1.0, 1.5):
+        row = deficit[min(int(frac * nx), ny - 1)]
+        if row.sum() > 0:
+            mu = (row * x).sum() / row.sum()
+            widths[frac] = float(np.sqrt((row * (x - mu) ** 2).sum() / row.sum()))
+    result["flowing_zone_sd_cells"] = {f"y = {k:g} W": v for k, v in widths.items()}
+    # The heaps left in the two corners at the end: one flank each.
+    from .deposit import surface_fit
+    dx = scene.data["domain"]["cell_size"]
+    heaps = [surface_fit(last[:, :nx // 2], nu_cs, dx)["angle"], surface_fit(last[:, nx // 2:], nu_cs, dx)["angle"]]
+    result["final_heap_angles_deg"] = heaps
+    result["repose_angle_deg"] = scene.data["physics"]["repose_angle"]
+    # Printed on rank 0 with the run's output: the figures next to their criterion.
+    print(f"silo report ({result['stability']}): W over the quarters of the deep period "
+          f"(fill height > 2 x width = {2 * nx} cells, t < {result['deep_until_s']:.3g} s):")
+    for q, w in enumerate(quarters):
+        print(f"  quarter {q + 1}: W = {w:.1f} grains/s ({100 * (w / np.mean(quarters) - 1):+.1f} % of their mean)")
+    if quarters:
+        print(f"  largest difference from the mean {100 * result['W_quarter_spread']:.1f} %, criterion 5 %: "
+              f"{'met' if result['W_steady'] else 'NOT met'}")
+    else:
+        print("  the deep period spans fewer than four snapshot intervals: no quarters")
+    print("  flowing zone (sd of the mean deficit across x): " +
+          ", ".join(f"{v:.2f} cells at y = {k:g} W" for k, v in widths.items()))
+    print(f"  heaps in the corners at the end: {heaps[0]:.1f} and {heaps[1]:.1f} deg "
+          f"(repose_angle {result['repose_angle_deg']:g} deg)")
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True,
+                                 gridspec_kw={"width_ratios": [2.2, 1]})
+    ax.step(times[1:], W, where="pre", color="C0", lw=1, label="W between snapshots")
+    if deep:
+        ax.axvspan(0, times[deep - 1], color="0.9", label=f"deep period (fill > {2 * nx} cells)")
+    for q, w in enumerate(quarters):
+        a, b = times[q * per_quarter], times[(q + 1) * per_quarter]
+        ax.plot([a, b], [w, w], "k-", lw=2, label="W per quarter" if q == 0 else None)
+    if quarters:
+        mean = np.mean(quarters)
+        ax.fill_between([times[0], times[4 * per_quarter]], 0.95 * mean, 1.05 * mean, color="C2", alpha=0.2,
+                        label="mean of the quarters ± 5 %")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("W [grains/s]")
+    ax.set_ylim(bottom=0)
+    ax.set_title(f"silo discharge, stability = \"{result['stability']}\"")
+    ax.legend(fontsize="small", loc="upper right")
+    # Rows up to twice the width lie below the surface throughout the deep
+    # period (apart from a crater's tip): the flowing zone, not the empty top.
+    below = deficit[:2 * nx] / max(1, min(deep, 4 * per_quarter + 1))
+    img = bx.imshow(below, origin="lower", cmap="magma", aspect="equal", extent=(0, nx, 0, below.shape[0]),
+                    vmin=0.0, vmax=max(float(np.percentile(below, 99)), 1e-6))
+    fig.colorbar(img, ax=bx, label="mean ν_cs − ν over the deep period")
+    for frac, sd in widths.items():
+        bx.plot([nx / 2 - sd, nx / 2 + sd], [frac * nx] * 2, "c-", lw=1.5)
+    bx.set_xlabel("x [cells]")
+    bx.set_ylabel("y [cells]")
+    bx.set_title("flowing zone (cyan: ±1 sd)")
+    path = Path(out_dir) / "silo_discharge.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    result["plot"] = str(path)
+    return result
+
+
+REPORTS.update(silo=silo_report)
