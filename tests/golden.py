@@ -30,6 +30,9 @@ SHRINK = {
     "segregation_mixing": {"domain": {"shape": [16], "M": 60}, "run": {"steps": 300}},
     "faulting": {"domain": {"shape": [20], "M": 60}, "run": {"steps": 300}},
     "avalanche": {"domain": {"shape": [16], "M": 60}, "run": {"steps": 300}},
+    "silo": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]}, "run": {"steps": 300}},
+    "silo_reference": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]},
+                       "run": {"steps": 300}},
 }
 
 # Mechanism combinations the shipped scenes do not cover.
@@ -41,6 +44,21 @@ COMBINATIONS = {
         "initial": {"kind": "filled", "nu": 0.45},
         "outlet": {"x": [0.4, 0.6], "y": [0.0, 0.1]},
         "run": {"steps": 250, "seed": 11},
+    },
+    "void_gradient_periodic_y": {      # the gradient gate keeps its bits, also across a periodic y axis
+        "domain": {"shape": [14, 12], "M": 16, "boundary_y": "periodic"},
+        "physics": {"stability": "gradient", "repose_angle": 25.0, "alpha": 3.0},
+        "grains": {"distribution": "bidisperse", "sizes": [1e-3, 2e-3], "fractions": [0.5, 0.5]},
+        "initial": {"kind": "layers", "layers": [{"y": [0.0, 0.5], "nu": 0.4}, {"y": [0.5, 0.9], "nu": 0.7}]},
+        "run": {"steps": 250, "seed": 15},
+    },
+    "void_surface_bulk": {             # free sideways moves inside a bed, above a floor, below a surface
+        "domain": {"shape": [18, 20], "M": 24},
+        "physics": {"stability": "surface", "nu_cs": 0.6, "alpha": 6.0},
+        "grains": {"distribution": "uniform", "s_min": 1e-3, "s_max": 2e-3},
+        "initial": {"kind": "layers", "layers": [{"y": [0.0, 0.6], "nu": 0.6}, {"y": [0.6, 0.85], "nu": 0.45}]},
+        "outlet": {"x": [0.4, 0.5], "y": [0.0, 0.05]},
+        "run": {"steps": 250, "seed": 16},
     },
     "void_all_mechanisms": {
         "domain": {"shape": [16, 12], "M": 12},

@@ -87,6 +87,26 @@ nu = 0.6
 x = [0.4, 0.6]
 y = [0.0, 0.05]
 """,
+    # The scenes above run the default stability ("surface", free moves in
+    # the bulk); this one keeps the gradient gate covered.
+    "gradient": """
+[domain]
+shape = [20, 18]
+M = 24
+[physics]
+stability = "gradient"
+nu_cs = 0.5
+repose_angle = 30.0
+alpha = 4.0
+[initial]
+kind = "column"
+x = [0.0, 0.5]
+y = [0.0, 0.9]
+nu = 0.5
+[outlet]
+x = [0.7, 0.8]
+y = [0.0, 0.06]
+""",
 }
 
 RUNS = [(1, None), (2, None), (3, None), (4, None), (4, "4x1"), (4, "2x2"), (4, "1x4")]
@@ -106,7 +126,7 @@ def test_byte_identical_on_any_rank_count_and_grid(name, tmp_path):
     assert ref["lattice"].shape[0] == 4
     # The state must actually change, or the comparison proves nothing.
     assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
-    if name == "outlet":
+    if name in ("outlet", "gradient"):
         assert ref["outflow"][-1] > 0
     for key, res in results.items():
         for field in ("lattice", "step", "grains", "outflow"):

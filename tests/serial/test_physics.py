@@ -21,11 +21,11 @@ from hgd_mpi.mechanisms.void_migration import repose_report, repose_resolution, 
 NX, NY, L0, H0 = 50, 28, 10, 24
 
 
-def collapse(phi, M, bidisperse, seed):
+def collapse(phi, M, bidisperse, seed, stability="surface"):
     grains = ({"distribution": "bidisperse", "sizes": [1e-3, 2e-3], "fractions": [0.5, 0.5]} if bidisperse
               else {"size": 1e-3})
     return {"domain": {"shape": [NX, NY], "M": M, "cell_size": 0.01},
-            "physics": {"nu_cs": 0.5, "repose_angle": phi, "alpha": 4.0},
+            "physics": {"nu_cs": 0.5, "repose_angle": phi, "alpha": 4.0, "stability": stability},
             "grains": grains,
             "initial": {"kind": "column", "x": [0.0, L0 / NX], "y": [0.0, H0 / NY], "nu": 0.5},
             "run": {"seed": seed, "until": "rest", "steps": 10**6}}
@@ -53,10 +53,11 @@ def deposit_by_mass(L0, H0, phi):
     return float(H0), L0 + H0 / (2.0 * mu)
 
 
+@pytest.mark.parametrize("stability", ["surface", "gradient"])
 @pytest.mark.parametrize("bidisperse", [False, True], ids=["mono", "bidisperse"])
 @pytest.mark.parametrize("phi", [15.0, 20.0, 30.0, 40.0, 45.0, 60.0])
-def test_a_collapse_rests_at_the_imposed_angle_with_the_deposit_mass_conservation_gives(phi, bidisperse):
-    sim = run_to_rest(collapse(phi, 30, bidisperse, seed=1))
+def test_a_collapse_rests_at_the_imposed_angle_with_the_deposit_mass_conservation_gives(phi, bidisperse, stability):
+    sim = run_to_rest(collapse(phi, 30, bidisperse, seed=1, stability=stability))
     nu = sim.fields()["nu"][0]
     fit = surface_fit(nu, 0.5, 1.0)            # dx = 1: heights in cells
     # 1 degree: what the gate promises at M >= 30 (measured 0.0-0.4 deg off
@@ -72,8 +73,13 @@ def test_a_collapse_rests_at_the_imposed_angle_with_the_deposit_mass_conservatio
     assert abs(measured_runout - runout) <= 2.0, (measured_runout, runout)
     assert abs(measured_height - height) <= 2.0, (measured_height, height)
     if phi == 60.0:
-        assert height == H0            # this case keeps a plateau: its columns at the wall stay at H0
-        assert np.all(np.array(fit["heights"][:2]) >= H0 - 0.5)
+        assert height == H0            # this case keeps a plateau: its columns at the wall stay at H0 ...
+        # ... within half a cell with the gradient gate, whose bed never lets
+        # a void in sideways; with "surface" the voids of the failing flank
+        # diffuse into the plateau's bulk (B = alpha s) and lower it by
+        # 0.4-1.2 cells (seeds 1-3, docs/model.md "Stability models").
+        sag = 0.5 if stability == "gradient" else 1.5
+        assert np.all(np.array(fit["heights"][:2]) >= H0 - sag)
 
 
 def test_the_thresholds_add_up_to_the_slope():
