@@ -101,3 +101,33 @@ def test_faulting_scene_comminutes_the_band_only(tmp_path):
     outside = list(range(0, int(0.3 * ny))) + list(range(int(0.7 * ny), ny))
     assert mean[band].mean() < 0.5 * mean0[band].mean()
     assert abs(mean[outside].mean() / mean0[outside].mean() - 1) < 0.01
+
+
+def run_small_silo(name, tmp_path, steps):
+    """The silo scenes at 24 x 96, M = 20 (a 4-cell outlet), stopped after
+    `steps` steps, past the deep period; returns the report."""
+    out = tmp_path / name
+    r = mpirun(2, hgd("run", name, "--output", out, "--no-progress", "--steps", str(steps),
+                      "--set", "domain.shape=[24,96]", "--set", "domain.M=20", "--set", "run.until=\"steps\"",
+                      "--set", "run.snapshot_every=50"), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "silo report" in r.stdout and "criterion 5 %" in r.stdout, r.stdout[-2000:]
+    report = json.loads((out / "plots" / "report.json").read_text())
+    assert (out / "plots" / "silo_discharge.png").stat().st_size > 10000
+    return report
+
+
+def test_silo_scene_drains_steadily_through_a_widening_zone(tmp_path):
+    report = run_small_silo("silo", tmp_path, 4000)          # deep until step ~3200
+    assert report["stability"] == "surface"
+    # Measured at this size: 0.6 % (the shipped size: 1.5 %).
+    assert report["W_steady"] and report["W_quarter_spread"] <= 0.05
+    widths = list(report["flowing_zone_sd_cells"].values())
+    assert widths[0] < widths[1] < widths[2], widths
+
+
+def test_silo_reference_scene_drains_through_a_rat_hole(tmp_path):
+    report = run_small_silo("silo_reference", tmp_path, 6000)   # deep until step ~5550
+    assert report["stability"] == "gradient"
+    # Measured at this size: 63 % (the shipped size: 101 %).
+    assert not report["W_steady"] and report["W_quarter_spread"] > 0.25
