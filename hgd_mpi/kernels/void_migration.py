@@ -23,8 +23,8 @@ sub-step, so each pair's decisions are independent of the other pairs'.
 With `stability = "surface"` a pair whose window lies inside the bulk
 (no row of it below half the cap in either column, none below the floor)
 skips that gate: each grain with a void beside it moves across with
-P_lat, in both directions at once (the back direction draws with bit 23
-of the sub-step field set).
+P_lat, in both directions at once, drawn by geometric gaps on the
+FREE_SLOT bit of counter word 3 (_free_pair).
 
 The gates (nu_cs, and the angle-of-repose threshold for sideways moves)
 are checked against the moves a pair accepts, so a pair never overshoots
@@ -49,13 +49,14 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32
+from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, uniform01
 
 LAYER_TAG = 0          # rng.layer_classes tag of the vertical void sub-steps
 from .columns import column_sum
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
+FREE_SLOT = 1 << 23    # counter word 3 bit of a free pair's draws ("surface" stability, bulk pairs)
 
 
 @numba.njit(inline="always", cache=True)
@@ -362,35 +363,79 @@ def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
 
 
 @numba.njit(inline="always", cache=True)
-def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, c3, order_c3, back_c3, back_order_c3,
-               cap, lat_threshold, every_layer, scratch, back):
-    """Free sideways diffusion inside the bulk: every grain of either column
-    with a void beside it moves across with P_lat of its size, each column
-    receiving at most what keeps it below the cap.  The two directions take
-    disjoint layers, both found from the cells at the start of the pair, and
-    draw on separate counters.  Returns the grains moved a -> b and b -> a."""
-    n_ab = _candidates(b, a, every_layer, M, scratch)
-    n_ba = _candidates(a, b, every_layer, M, back)
+def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back_order_c3,
+               cap, lat_threshold, free_draw, scratch, back):
+    """Free sideways diffusion inside the bulk: every layer with a grain
+    on one side and a void on the other is a candidate, and its grain
+    moves across with P_lat of its size, in both directions at once; a
+    column receives at most what keeps it below the cap (at the start of
+    the sub-step), taken in cyclic order from a random start when more
+    were accepted.  The candidates are found from the cells at the start
+    of the pair, and drawn as a Bernoulli(p_max) process by geometric
+    gaps, thinned by P_lat / p_max: event e uses words 2(e mod 2) (gap) and
+    2(e mod 2) + 1 (thinning) of Philox block e // 2 on free_c3.
+    free_draw = (p_max, h = -ln(1 - p_max)).  Returns the grains moved
+    a -> b and b -> a."""
+    mask, cand = scratch.mask, scratch.cand
+    for k in range(M):
+        mask[k] = (a[k] == 0) != (b[k] == 0)
+    n_cand = 0
+    for k in range(M):
+        cand[n_cand] = k
+        n_cand += mask[k]
+    p_max, h = free_draw
+    if n_cand == 0 or p_max <= 0.0:
+        return 0, 0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
-    acc_ab = 0
-    if n_ab:
-        _draw_words(n_ab, c0, hi, step, c3, key0, key1, scratch)
-        for i in range(n_ab):
-            acc_ab = _accept(i, np.float64(lat_threshold[a[scratch.cand[i]]]), acc_ab, scratch)
-    acc_ba = 0
-    if n_ba:
-        _draw_words(n_ba, c0, hi, step, back_c3, key0, key1, back)
-        for i in range(n_ba):
-            acc_ba = _accept(i, np.float64(lat_threshold[b[back.cand[i]]]), acc_ba, back)
-    moved_ab = 0
-    moved_ba = 0
-    # (A column can hold more than the cap from the start: it receives nothing.)
-    if acc_ab and n_b < cap:
-        moved_ab = _move(a, b, acc_ab, cap - n_b, n_ab, c0, hi, step, order_c3, key0, key1, scratch)
-    if acc_ba and n_a < cap:
-        moved_ba = _move(b, a, acc_ba, cap - n_a, n_ba, c0, hi, step, back_order_c3, key0, key1, back)
+    # Accepted moves a -> b go to scratch.accepted (as layers), b -> a to back.
+    n_ab = 0
+    n_ba = 0
+    pos = -1
+    event = 0
+    while True:
+        w = philox4x32(c0, hi | np.uint64(event >> 1), step, free_c3, key0, key1)
+        e = 2 * (event & 1)
+        event += 1
+        gap = -math.log(uniform01(w[e])) / h
+        if gap >= n_cand - 1 - pos:
+            break
+        pos += 1 + int(gap)
+        k = cand[pos]
+        code = a[k] + b[k]                   # one of the two is a void
+        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]):
+            if b[k] == 0:
+                scratch.accepted[n_ab] = k
+                n_ab += 1
+            else:
+                back.accepted[n_ba] = k
+                n_ba += 1
+    moved_ab = _take(a, b, scratch.accepted, n_ab, cap - n_b, c0, hi, step, order_c3, key0, key1)
+    moved_ba = _take(b, a, back.accepted, n_ba, cap - n_a, c0, hi, step, back_order_c3, key0, key1)
     return moved_ab, moved_ba
+
+
+@numba.njit(inline="always", cache=True)
+def _take(donor, receiver, layers, n, room, c0, hi, step, order_c3, key0, key1):
+    """Move the grains of layers[:n] from donor to receiver, at most `room`
+    of them (none into a column at or above the cap), in cyclic order from
+    a random start when there are more.  Returns the number moved."""
+    if n == 0 or room <= 0:
+        return 0
+    first = 0
+    taken = n
+    if n > room:
+        o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+        first = np.int64(o0 % np.uint64(n))
+        taken = room
+    for t in range(taken):
+        i = first + t
+        if i >= n:
+            i -= n
+        k = layers[i]
+        receiver[k] = donor[k]
+        donor[k] = 0
+    return taken
 
 
 @numba.njit(cache=True)
@@ -404,7 +449,7 @@ def lateral_substep(block, axis, pairs, draw, params):
     block's cell (z, y, x) at the start of the sub-step, for the rows of
     the block and two more on each side along y (the gate reads two rows
     either side; beyond a wall they read as the floor below and empty
-    above); bulk = (bulk_min, floor_rows): a pair inside the bulk
+    above); bulk = (bulk_min, floor_rows, free_draw): a pair inside the bulk
     (_in_bulk; bulk_min > M: never) skips the angle-of-repose gate and
     diffuses freely in both directions (_free_pair).  Returns the number
     of moves."""
@@ -413,13 +458,13 @@ def lateral_substep(block, axis, pairs, draw, params):
     key0, key1, step, substep = draw
     cap, thresholds, lat_threshold, rows, bulk = params
     wide, shift = rows
-    bulk_min, floor_rows = bulk
+    bulk_min, floor_rows, free_draw = bulk
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
-    # The second direction of a free pair: bit 23 of the sub-step field.
-    back_c3 = c3 | np.uint64(1 << 23)
-    back_order_c3 = order_c3 | np.uint64(1 << 23)
+    # A free pair's draws: bit 23 of the sub-step field (sub-step ids stay below it).
+    free_c3 = c3 | np.uint64(FREE_SLOT)
+    back_order_c3 = order_c3 | np.uint64(FREE_SLOT)
     scratch = _new_scratch(M)
     back = _new_scratch(M)
     # The two axes that are not `axis`, in (z, y, x) order.
@@ -450,8 +495,8 @@ def lateral_substep(block, axis, pairs, draw, params):
                     gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
                     gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
                     ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
-                                        step, c3, order_c3, back_c3, back_order_c3, cap, lat_threshold,
-                                        every_layer, scratch, back)
+                                        step, free_c3, order_c3, back_order_c3, cap, lat_threshold,
+                                        free_draw, scratch, back)
                     counts[z, y, x] += ba - ab
                     counts[z2, y2, x2] += ab - ba
                     total += ab + ba

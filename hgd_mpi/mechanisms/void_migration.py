@@ -256,20 +256,24 @@ class VoidMigration(Mechanism):
                          (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])), self._bulk_rule())
 
     def _bulk_rule(self):
-        """(bulk_min, floor_rows) for the kernel's _in_bulk: a pair is inside
-        the bulk when every row of its window, in both columns, holds at
-        least bulk_min grains and the window stays above the floor (rows of
-        wide below floor_rows reach below it); bulk_min = M + 1 turns free
-        diffusion off ("gradient")."""
+        """(bulk_min, floor_rows, free_draw) for the kernel: a pair is inside
+        the bulk (_in_bulk) when every row of its window, in both columns,
+        holds at least bulk_min grains and the window stays above the floor
+        (rows of wide below floor_rows reach below it); bulk_min = M + 1
+        turns free diffusion off ("gradient").  free_draw = (p_max, -ln(1 -
+        p_max)), p_max the largest P_lat (of s_max) as the kernel compares
+        it: _free_pair draws its candidates by geometric gaps with it."""
         M = self.scene.M
+        p_max = float(self.lat_threshold.max()) / 4294967296.0
+        free_draw = (p_max, -math.log1p(-p_max) if p_max > 0.0 else 1.0)
         if self.scene.data["physics"]["stability"] == "gradient":
-            return (np.int64(M + 1), np.int64(0))
+            return (np.int64(M + 1), np.int64(0), free_draw)
         bulk_min = bulk_min_grains(self.cap)
         d = self.sim.decomp
         # wide[:, w] holds global row w - 2 + offset: the window of row w
         # reaches below the floor when w - 2 + offset < 2.
         floor_rows = -(1 << 62) if self.scene.periodic[Y_AXIS] else 4 - d.offset[Y_AXIS]
-        return (np.int64(bulk_min), np.int64(floor_rows))
+        return (np.int64(bulk_min), np.int64(floor_rows), free_draw)
 
     def _wide_rows(self):
         """Set up self.wide's fixed rows: beyond a wall the rows read as the
