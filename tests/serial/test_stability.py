@@ -24,21 +24,24 @@ PLUME_NX, PLUME_NY, PLUME_DX = 64, 64, 0.004
 PLUME_FIT = (8, 45)          # rows fitted: above the source's floor rows, below the voids gathering on top
 
 
-def plume_variance_slope(M, stability, seed=8, samples=120, every=25):
+def plume_variance_slope(M, stability, seeds=(8,), samples=120, every=25):
     """d sigma^2 / dy (cells) of the time-mean void fraction above the
-    source, fitted over PLUME_FIT, and the expected 2 alpha s / dx."""
+    source (summed over runs with `seeds`), fitted over PLUME_FIT, and the
+    expected 2 alpha s / dx.  The voids gather on top at about 0.1 rows a
+    hundred steps: `samples` x `every` steps keep them above the fit range."""
     alpha, s = 4.0, 1e-3
-    sim = Simulation({"domain": {"shape": [PLUME_NX, PLUME_NY], "M": M, "cell_size": PLUME_DX},
-                      "physics": {"nu_cs": 1.0, "repose_angle": 30.0, "alpha": alpha, "stability": stability},
-                      "grains": {"size": s}, "initial": {"kind": "filled", "nu": 1.0},
-                      "outlet": {"x": [32 / PLUME_NX, 33 / PLUME_NX], "y": [0.0, 1 / PLUME_NY]},
-                      "run": {"seed": seed}})
-    r_up = sim.scene.u * sim.scene.dt / PLUME_DX          # the voids' rise, cells per step
-    sim.step(int(55 / r_up))                              # the plume's front passes row 55
     voids = np.zeros((PLUME_NY, PLUME_NX))
-    for _ in range(samples):
-        sim.step(every)
-        voids += 1.0 - sim.fields()["nu"][0]
+    for seed in seeds:
+        sim = Simulation({"domain": {"shape": [PLUME_NX, PLUME_NY], "M": M, "cell_size": PLUME_DX},
+                          "physics": {"nu_cs": 1.0, "repose_angle": 30.0, "alpha": alpha, "stability": stability},
+                          "grains": {"size": s}, "initial": {"kind": "filled", "nu": 1.0},
+                          "outlet": {"x": [32 / PLUME_NX, 33 / PLUME_NX], "y": [0.0, 1 / PLUME_NY]},
+                          "run": {"seed": seed}})
+        r_up = sim.scene.u * sim.scene.dt / PLUME_DX          # the voids' rise, cells per step
+        sim.step(int(55 / r_up))                              # the plume's front passes row 55
+        for _ in range(samples):
+            sim.step(every)
+            voids += 1.0 - sim.fields()["nu"][0]
     x = np.arange(PLUME_NX) + 0.5
     rows = np.arange(*PLUME_FIT)
     var = []
@@ -51,14 +54,17 @@ def plume_variance_slope(M, stability, seed=8, samples=120, every=25):
 
 @pytest.mark.parametrize("M", [8, 32])
 def test_a_plume_of_voids_spreads_as_2_alpha_s_y_whatever_M(M):
-    # Measured (seeds 8, 9): 0.992, 0.978 at M = 8; 0.997, 0.999 at M = 32.
-    slope, expected = plume_variance_slope(M, "surface")
+    # The same number of k-layers (independent plumes) at both M: four runs
+    # at M = 8, one at M = 32.  Measured slope / (2 alpha s): single runs
+    # 0.99, 1.08 (M = 8, seeds 8, 9), 1.03, 1.01 (M = 32); the test's
+    # figures are in docs/model.md, "Stability models".
+    slope, expected = plume_variance_slope(M, "surface", seeds=(8, 9, 10, 11) if M == 8 else (8,))
     assert slope == pytest.approx(expected, rel=0.10), (slope, expected)
 
 
 def test_with_the_gradient_gate_a_plume_does_not_spread():
     # A void beside a full column differs from it by one grain, far below
-    # the threshold cap tan(phi): measured slope 0.02 for 2.
+    # the threshold cap tan(phi): measured slope 0.023 for 2.
     slope, expected = plume_variance_slope(8, "gradient", samples=40)
     assert slope < 0.1 * expected, slope
 
@@ -94,10 +100,10 @@ def silo(stability, every=50, seed=3):
 
 def test_a_silo_drains_at_a_steady_rate_through_a_widening_flowing_zone():
     W, widths = silo("surface")
-    # Measured (seeds 3, 4, 5): largest difference from the mean 1.9 %, 0.3 %, 1.4 %
+    # Measured (seeds 3, 4, 5): largest difference from the mean 1.9 %, 0.6 %, 2.2 %
     # (the gradient gate: 100 %).
     assert np.max(np.abs(W / W.mean() - 1)) <= 0.05, W
-    # The flowing zone widens upwards (measured 4.0, 5.5, 6.4 cells at seed 3), and
+    # The flowing zone widens upwards (measured 3.8, 5.2, 6.3 cells at seed 3), and
     # wider than the outlet's own sd (6 cells: 1.7) well above it.
     assert widths[0] < widths[1] < widths[2], widths
     assert widths[2] > 2 * 6 / np.sqrt(12), widths
