@@ -20,6 +20,11 @@ comes first is drawn per step (rng.step_bit).  Their pairs are disjoint
 columns; the angle-of-repose gate of a pair at row j reads the counts of
 both columns in rows j-2 .. j+2 as they were at the start of the
 sub-step, so each pair's decisions are independent of the other pairs'.
+With `stability = "surface"` a pair whose window lies inside the bulk
+(no row of it below half the cap in either column, none below the floor)
+skips that gate: each grain with a void beside it moves across with
+P_lat, in both directions at once, drawn by geometric gaps on the
+FREE_SLOT bit of counter word 3 (_free_pair).
 
 The gates (nu_cs, and the angle-of-repose threshold for sideways moves)
 are checked against the moves a pair accepts, so a pair never overshoots
@@ -44,13 +49,14 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32
+from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, uniform01
 
 LAYER_TAG = 0          # rng.layer_classes tag of the vertical void sub-steps
 from .columns import column_sum
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
+FREE_SLOT = 1 << 23    # counter word 3 bit of a free pair's draws ("surface" stability, bulk pairs)
 
 
 @numba.njit(inline="always", cache=True)
@@ -351,6 +357,97 @@ def _gate(a, b, cap, threshold):
     return sign * (s - threshold)
 
 
+@numba.njit(inline="always", cache=True)
+def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+    """Is the sideways pair at row w of `wide` inside the bulk (docs/model.md,
+    "Stability models")?  Every row j-2 .. j+2 of both columns holds at least
+    bulk_min grains (no free surface in the window; rows above a top wall
+    read as empty), and the window does not reach below a floor: floor_rows
+    > 0 is the first row of wide that lies above the floor plus two."""
+    if w < floor_rows:
+        return False
+    for i in range(5):
+        if wide[z, w + i - 2, x] < bulk_min or wide[z2, w + i - 2, x2] < bulk_min:
+            return False
+    return True
+
+
+@numba.njit(inline="always", cache=True)
+def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back_order_c3,
+               cap, lat_threshold, free_draw, scratch, back):
+    """Free sideways diffusion inside the bulk: every layer with a grain
+    on one side and a void on the other is a candidate, and its grain
+    moves across with P_lat of its size, in both directions at once; a
+    column receives at most what keeps it below the cap (at the start of
+    the sub-step), taken in cyclic order from a random start when more
+    were accepted.  The candidates are found from the cells at the start
+    of the pair, and drawn as a Bernoulli(p_max) process by geometric
+    gaps, thinned by P_lat / p_max: event e uses words 2(e mod 2) (gap) and
+    2(e mod 2) + 1 (thinning) of Philox block e // 2 on free_c3.
+    free_draw = (p_max, h = -ln(1 - p_max)).  Returns the grains moved
+    a -> b and b -> a."""
+    mask, cand = scratch.mask, scratch.cand
+    for k in range(M):
+        mask[k] = (a[k] == 0) != (b[k] == 0)
+    n_cand = 0
+    for k in range(M):
+        cand[n_cand] = k
+        n_cand += mask[k]
+    p_max, h = free_draw
+    if n_cand == 0 or p_max <= 0.0:
+        return 0, 0
+    c0 = gid & _MASK32
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    # Accepted moves a -> b go to scratch.accepted (as layers), b -> a to back.
+    n_ab = 0
+    n_ba = 0
+    pos = -1
+    event = 0
+    while True:
+        w = philox4x32(c0, hi | np.uint64(event >> 1), step, free_c3, key0, key1)
+        e = 2 * (event & 1)
+        event += 1
+        gap = -math.log(uniform01(w[e])) / h
+        if gap >= n_cand - 1 - pos:
+            break
+        pos += 1 + int(gap)
+        k = cand[pos]
+        code = a[k] + b[k]                   # one of the two is a void
+        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]):
+            if b[k] == 0:
+                scratch.accepted[n_ab] = k
+                n_ab += 1
+            else:
+                back.accepted[n_ba] = k
+                n_ba += 1
+    moved_ab = _take(a, b, scratch.accepted, n_ab, cap - n_b, c0, hi, step, order_c3, key0, key1)
+    moved_ba = _take(b, a, back.accepted, n_ba, cap - n_a, c0, hi, step, back_order_c3, key0, key1)
+    return moved_ab, moved_ba
+
+
+@numba.njit(inline="always", cache=True)
+def _take(donor, receiver, layers, n, room, c0, hi, step, order_c3, key0, key1):
+    """Move the grains of layers[:n] from donor to receiver, at most `room`
+    of them (none into a column at or above the cap), in cyclic order from
+    a random start when there are more.  Returns the number moved."""
+    if n == 0 or room <= 0:
+        return 0
+    first = 0
+    taken = n
+    if n > room:
+        o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+        first = np.int64(o0 % np.uint64(n))
+        taken = room
+    for t in range(taken):
+        i = first + t
+        if i >= n:
+            i -= n
+        k = layers[i]
+        receiver[k] = donor[k]
+        donor[k] = 0
+    return taken
+
+
 @numba.njit(cache=True)
 def lateral_substep(block, axis, pairs, draw, params, faces):
     """Sideways diffusion across pairs (pair_lo[p], pair_lo[p]+1) along axis
@@ -365,14 +462,17 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     above); walls = (wall, wall_rows): uint8, 1 for a masked cell, of the
     padded block and of wide's rows (empty arrays without masks): a pair
     with a masked cell takes no part, and a masked cell reads as cap in the
-    gate window.  faces: as for vertical_substep, along axis.  Returns
-    the number of moves."""
+    gate window; bulk = (bulk_min, floor_rows, free_draw): a pair inside
+    the bulk (_in_bulk; bulk_min > M: never) skips the angle-of-repose gate
+    and diffuses freely in both directions (_free_pair).  faces: as for
+    vertical_substep, along axis.  Returns the number of moves."""
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, thresholds, lat_threshold, rows, walls = params
+    cap, thresholds, lat_threshold, rows, walls, bulk = params
     count_faces = faces.shape[0] > 0
     wide, shift = rows
+    bulk_min, floor_rows, free_draw = bulk
     wall, wall_rows = walls             # masks: of the block, and of wide's rows (uint8; empty without)
     has_wall = wall.size > 0
     if has_wall:
@@ -386,7 +486,11 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    # A free pair's draws: bit 23 of the sub-step field (sub-step ids stay below it).
+    free_c3 = c3 | np.uint64(FREE_SLOT)
+    back_order_c3 = order_c3 | np.uint64(FREE_SLOT)
     scratch = _new_scratch(M)
+    back = _new_scratch(M)
     # The two axes that are not `axis`, in (z, y, x) order.
     a0 = 1 if axis == 0 else 0
     a1 = 1 if axis == 2 else 2
@@ -411,6 +515,20 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 n_b = wide[z2, w, x2]
                 # Nothing moves between two empty cells or two full ones.
                 if (n_a == 0 and n_b == 0) or (n_a >= cap and n_b >= cap):
+                    continue
+                if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+                    gz = pair_gid[p] if axis == 0 else offset[0] + z - owned[0, 0]
+                    gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
+                    gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
+                    ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
+                                        step, free_c3, order_c3, back_order_c3, cap, lat_threshold,
+                                        free_draw, scratch, back)
+                    counts[z, y, x] += ba - ab
+                    counts[z2, y2, x2] += ab - ba
+                    total += ab + ba
+                    if count_faces and ab + ba and lo >= owned[axis, 0]:   # counted once: by the owner of the lower cell
+                        faces[z, y, x, 0] += ab - ba
+                        faces[z, y, x, 1] += ab + ba
                     continue
                 # The window's mass difference first: in a bed below the
                 # angle of repose it is within the threshold, and no more is read.
