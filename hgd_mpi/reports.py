@@ -360,7 +360,7 @@ def silo_report(h5_path, out_dir):
           f"(repose_angle {result['repose_angle_deg']:g} deg)")
     plt = _plt()
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True,
-                                 gridspec_kw={"width_ratios": [2.2, 1]})
+                                 width_ratios=[2.2, 1])
     ax.step(times[1:], W, where="pre", color="C0", lw=1, label="W between snapshots")
     if deep:
         ax.axvspan(0, times[deep - 1], color="0.9", label=f"deep period (fill > {2 * nx} cells)")
@@ -379,7 +379,7 @@ def silo_report(h5_path, out_dir):
     # Rows up to twice the width lie below the surface throughout the deep
     # period (apart from a crater's tip): the flowing zone, not the empty top.
     below = deficit[:2 * nx] / max(1, min(deep, 4 * per_quarter + 1))
-    img = bx.imshow(below, origin="lower", cmap="magma", aspect="equal", extent=(0, nx, 0, below.shape[0]),
+    img = bx.imshow(below, origin="lower", cmap="magma", extent=(0, nx, 0, below.shape[0]),
                     vmin=0.0, vmax=max(float(np.percentile(below, 99)), 1e-6))
     fig.colorbar(img, ax=bx, label="mean ν_cs − ν over the deep period")
     for frac, sd in widths.items():
