@@ -104,6 +104,23 @@ def _candidates(receiver, donor, acting, M, scratch):
 
 
 @numba.njit(inline="always", cache=True)
+def _mobile_share(n_rec, n_donor, cap, M):
+    """The factor on a pair's move probabilities that makes a receiver below
+    the cap move only its mobile voids ("surface" stability, docs/model.md
+    "Stability models"): of its M - n_rec voids, cap - n_rec are mobile, and
+    about (M - n_rec) n_donor / M of them face a grain in the donor; each
+    candidate moves with P (cap - n_rec) M / ((M - n_rec) n_donor), so the
+    deficit moves at the rate of a lone void whatever M.  1.0 where that
+    exceeds 1 (nu_cs = 1: every void is mobile).  Counts at the start of
+    the sub-step, so no pair's factor depends on the order of the pairs."""
+    room = cap - n_rec
+    movable = (M - n_rec) * n_donor
+    if room * M >= movable:
+        return 1.0
+    return room * M / movable
+
+
+@numba.njit(inline="always", cache=True)
 def _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch):
     """scratch.rand[i] = the random word of the i-th candidate: word i mod 4
     of the Philox block i // 4.  The evaluations are independent, so they
@@ -153,11 +170,12 @@ def _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, ke
 
 
 @numba.njit(inline="always", cache=True)
-def _vertical_pair(lower, upper, acting, n_low, M, gid, key0, key1, step, c3,
-                   order_c3, cap, rate_scale, pow_neg_e, scratch):
+def _vertical_pair(lower, upper, acting, n_low, n_up, M, gid, key0, key1, step, c3,
+                   order_c3, cap, rate_scale, pow_neg_e, deficit, scratch):
     """Voids in `lower` swap with grains above them in `upper`, on the
     acting layers, while the lower column stays below the cap.  The rate
-    of the grain of code c is rate_scale * pow_neg_e[c] cells per step.
+    of the grain of code c is rate_scale * pow_neg_e[c] cells per step;
+    deficit: only the lower column's mobile voids move (_mobile_share).
     Returns the number of moves and the largest probability used."""
     n_cand = _candidates(lower, upper, acting, M, scratch)
     if n_cand == 0:
@@ -165,13 +183,14 @@ def _vertical_pair(lower, upper, acting, n_low, M, gid, key0, key1, step, c3,
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+    share = _mobile_share(n_low, n_up, cap, M) if deficit else 1.0
     cand = scratch.cand
     n_acc = 0
     x_max = 0.0
     for i in range(n_cand):
         x = (math.sqrt(1.0 + 2.0 * rate_scale * pow_neg_e[upper[cand[i]]]) - 1.0) * _TWO32
         x_max = max(x_max, x)
-        n_acc = _accept(i, x, n_acc, scratch)
+        n_acc = _accept(i, x * share, n_acc, scratch)
     moves = _move(upper, lower, n_acc, cap - n_low, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
     return moves, x_max / _TWO32
 
@@ -249,7 +268,7 @@ def vertical_substep(block, pairs, draw, params, faces):
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, pow_neg_e, drift_scale, second, wall = params
+    cap, pow_neg_e, drift_scale, second, wall, deficit = params
     has_wall = wall.size > 0            # masks ([[mask]]): wall[z, y, x] = 1 for a masked cell
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
@@ -280,8 +299,8 @@ def vertical_substep(block, pairs, draw, params, faces):
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
                 moved, p_pair = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx], acting[parity],
-                                               n_low, M, gid, key0, key1, step, c3, order_c3, cap,
-                                               drift_scale[lz, lj + 1, lx], pow_neg_e, scratch)
+                                               n_low, n_up, M, gid, key0, key1, step, c3, order_c3, cap,
+                                               drift_scale[lz, lj + 1, lx], pow_neg_e, deficit, scratch)
                 p_max = max(p_max, p_pair)
                 if moved:
                     counts[lz, lj, lx] += moved
@@ -294,23 +313,25 @@ def vertical_substep(block, pairs, draw, params, faces):
 
 
 @numba.njit(inline="always", cache=True)
-def _lateral_pair(donor, receiver, n_rec, excess, M, gid, key0, key1, step, c3,
-                  order_c3, cap, lat_threshold, every_layer, scratch):
+def _lateral_pair(donor, receiver, n_rec, n_don, excess, M, gid, key0, key1, step, c3,
+                  order_c3, cap, lat_threshold, every_layer, deficit, scratch):
     """Grains of `donor` move sideways into voids of `receiver` while the
     receiver stays below the cap and the pair's window difference stays
     above its threshold: `excess` = S - T > 0 on entry, and each move
-    lowers S by 2, so ceil(excess / 2) moves use it up.  Returns the
-    number of moves."""
+    lowers S by 2, so ceil(excess / 2) moves use it up; deficit: only the
+    receiver's mobile voids move (_mobile_share).  Returns the number of
+    moves."""
     n_cand = _candidates(receiver, donor, every_layer, M, scratch)
     if n_cand == 0:
         return 0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+    share = _mobile_share(n_rec, n_don, cap, M) if deficit else 1.0
     cand = scratch.cand
     n_acc = 0
     for i in range(n_cand):
-        n_acc = _accept(i, np.float64(lat_threshold[donor[cand[i]]]), n_acc, scratch)
+        n_acc = _accept(i, np.float64(lat_threshold[donor[cand[i]]]) * share, n_acc, scratch)
     room = min(cap - n_rec, (excess + 1) // 2)
     return _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
 
@@ -374,7 +395,7 @@ def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
 
 @numba.njit(inline="always", cache=True)
 def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back_order_c3,
-               cap, lat_threshold, free_draw, scratch, back):
+               cap, lat_threshold, free_draw, deficit, scratch, back):
     """Free sideways diffusion inside the bulk: every layer with a grain
     on one side and a void on the other is a candidate, and its grain
     moves across with P_lat of its size, in both directions at once; a
@@ -396,6 +417,11 @@ def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back
     p_max, h = free_draw
     if n_cand == 0 or p_max <= 0.0:
         return 0, 0
+    # deficit: each direction only moves its receiver's mobile voids (_mobile_share).
+    share_ab, share_ba = 1.0, 1.0
+    if deficit:
+        share_ab = _mobile_share(n_b, n_a, cap, M)
+        share_ba = _mobile_share(n_a, n_b, cap, M)
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     # Accepted moves a -> b go to scratch.accepted (as layers), b -> a to back.
@@ -413,7 +439,8 @@ def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back
         pos += 1 + int(gap)
         k = cand[pos]
         code = a[k] + b[k]                   # one of the two is a void
-        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]):
+        share = share_ab if b[k] == 0 else share_ba
+        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]) * share:
             if b[k] == 0:
                 scratch.accepted[n_ab] = k
                 n_ab += 1
@@ -472,7 +499,7 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     cap, thresholds, lat_threshold, rows, walls, bulk = params
     count_faces = faces.shape[0] > 0
     wide, shift = rows
-    bulk_min, floor_rows, free_draw = bulk
+    bulk_min, floor_rows, free_draw, deficit = bulk
     wall, wall_rows = walls             # masks: of the block, and of wide's rows (uint8; empty without)
     has_wall = wall.size > 0
     if has_wall:
@@ -522,7 +549,7 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
                     ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
                                         step, free_c3, order_c3, back_order_c3, cap, lat_threshold,
-                                        free_draw, scratch, back)
+                                        free_draw, deficit, scratch, back)
                     counts[z, y, x] += ba - ab
                     counts[z2, y2, x2] += ab - ba
                     total += ab + ba
@@ -552,15 +579,15 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     gx = pair_gid[p]
                 gid = _global_linear(gz, gy, gx, gshape)
                 if excess > 0:
-                    moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], col_b[2], excess,
+                    moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], col_b[2], col_a[2], excess,
                                           M, gid, key0, key1, step, c3, order_c3, cap,
-                                          lat_threshold, every_layer, scratch)
+                                          lat_threshold, every_layer, deficit, scratch)
                     counts[z, y, x] -= moved
                     counts[z2, y2, x2] += moved
                 else:
-                    moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], col_a[2], -excess,
+                    moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], col_a[2], col_b[2], -excess,
                                           M, gid, key0, key1, step, c3, order_c3, cap,
-                                          lat_threshold, every_layer, scratch)
+                                          lat_threshold, every_layer, deficit, scratch)
                     counts[z2, y2, x2] -= moved
                     counts[z, y, x] += moved
                 total += moved

@@ -256,8 +256,11 @@ class VoidMigration(Mechanism):
         walls = (np.zeros((0, 0, 0), dtype=np.uint8),) * 2
         if sim.wall is not None:
             walls = (sim.wall, padded_wall(sc, sim.decomp, sim.decomp.halo[Y_AXIS] - 2, self.wide.shape[1]))
-        self._first = (self.cap, self.pow_neg_e, self.drift_scale, False, walls[0])
-        self._second = (self.cap, self.pow_neg_e, self.drift_scale, True, walls[0])
+        # "surface" limits a pair's candidates to the receiver's mobile voids
+        # (its deficit below the cap); "gradient" draws every candidate.
+        deficit = self.scene.data["physics"]["stability"] == "surface"
+        self._first = (self.cap, self.pow_neg_e, self.drift_scale, False, walls[0], deficit)
+        self._second = (self.cap, self.pow_neg_e, self.drift_scale, True, walls[0], deficit)
         self._lateral = (self.cap, self.thresholds, self.lat_threshold,
                          (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])), walls, self._bulk_rule())
 
@@ -273,13 +276,13 @@ class VoidMigration(Mechanism):
         p_max = float(self.lat_threshold.max()) / 4294967296.0
         free_draw = (p_max, -math.log1p(-p_max) if p_max > 0.0 else 1.0)
         if self.scene.data["physics"]["stability"] == "gradient":
-            return (np.int64(M + 1), np.int64(0), free_draw)
+            return (np.int64(M + 1), np.int64(0), free_draw, False)
         bulk_min = bulk_min_grains(self.cap)
         d = self.sim.decomp
         # wide[:, w] holds global row w - 2 + offset: the window of row w
         # reaches below the floor when w - 2 + offset < 2.
         floor_rows = -(1 << 62) if self.scene.periodic[Y_AXIS] else 4 - d.offset[Y_AXIS]
-        return (np.int64(bulk_min), np.int64(floor_rows), free_draw)
+        return (np.int64(bulk_min), np.int64(floor_rows), free_draw, True)
 
     def _wide_rows(self):
         """Set up self.wide's fixed rows: beyond a wall the rows read as the

@@ -28,7 +28,11 @@ def scene(shape, M, grains, physics=None, **sections):
 BI100 = {"distribution": "bidisperse", "sizes": [1e-4, 1e-2]}
 CASES = {
     "M = 1": scene([12, 9], 1, BI100, **ALL),
-    "M = 10000": scene([5], 10000, {"distribution": "uniform", "s_min": 1e-3, "s_max": 3e-3}, **ALL),
+    # Crushing makes grains below s_min here too: at P_stab = 1 a fine that
+    # faces a void would need P > 1 (an error, test_fines_that_need_...), so
+    # half the bound, as for "one size".
+    "M = 10000": scene([5], 10000, {"distribution": "uniform", "s_min": 1e-3, "s_max": 3e-3},
+                       physics={"P_stab": 0.5}, **ALL),
     "size ratio 100": scene([10, 12], 40, BI100, **ALL),
     # Crushing makes fines from a single size, whose rise rate (s_h/s)^e
     # exceeds the bound dt was chosen for: half the bound leaves room.

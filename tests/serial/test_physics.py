@@ -74,11 +74,13 @@ def test_a_collapse_rests_at_the_imposed_angle_with_the_deposit_mass_conservatio
     assert abs(measured_height - height) <= 2.0, (measured_height, height)
     if phi == 60.0:
         assert height == H0            # this case keeps a plateau: its columns at the wall stay at H0 ...
-        # ... within half a cell with the gradient gate, whose bed never lets
-        # a void in sideways; with "surface" the voids of the failing flank
-        # diffuse into the plateau's bulk (B = alpha s) and lower it by
-        # 0.7-1.8 cells (seeds 1-3, docs/model.md "Stability models"): the
-        # 2 cells the heights are held to above.
+        # ... within half a cell with the gradient gate, whose bed never lets a
+        # void in sideways.  With "surface" the voids that the failing flank
+        # releases diffuse into the bed beside it as they rise (B = alpha s,
+        # the kinematic model's own spreading, which a silo's flowing zone
+        # needs to widen) and the plateau sinks: measured 0.04-1.43 cells at
+        # M = 30, seeds 1-3, mono and bidisperse (docs/model.md "Stability
+        # models", "Rest").  Held to the 2 cells of the deposit check above.
         sag = 0.5 if stability == "gradient" else 2.0
         assert np.all(np.array(fit["heights"][:2]) >= H0 - sag)
 
