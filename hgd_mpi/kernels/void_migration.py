@@ -28,7 +28,8 @@ FREE_SLOT bit of counter word 3 (_free_pair).
 
 The gates (nu_cs, and the angle-of-repose threshold for sideways moves)
 are checked against the moves a pair accepts, so a pair never overshoots
-a gate: a column never exceeds ceil(nu_cs*M) grains by motion.  Every
+a gate: a column never exceeds ceil(nu_cs*M) grains by motion (its own
+cap with [physics] nu_cs_law = "critical_state").  Every
 candidate cell of a pair (void on one side, grain on the other) is
 decided at once, without branches; when the gates allow fewer moves than
 were accepted, the accepted candidates are taken in cyclic order from a
@@ -234,14 +235,16 @@ def vertical_substep(block, pairs, draw, params, faces):
     (cells, counts, owned, offset, gshape) (see kernels/); pairs = (pair_lo,
     pair_gid): local y indices of the lower cells and their global y
     indices, both parities; draw = (key0, key1, step, substep); params =
-    (cap, pow_neg_e, drift_scale, second, wall): cap = ceil(nu_cs*M), a column
+    (cap, pow_neg_e, drift_scale, second, wall, caps): cap = ceil(nu_cs*M), a column
     holding cap grains or more receives none; the rate of a grain of code
     c is r = drift_scale[column above] * pow_neg_e[c] = (u dt/dy) (s_h/s)^e
     cells per step (drift_scales, start of the step), and the move probability
     P = sqrt(1 + 2 r) - 1 delivers it exactly (hgd_mpi/rates.py); second:
     the step's second vertical sub-step; wall: uint8 of the padded block,
     1 for a masked cell (a pair with one takes no part), empty without
-    masks.  Returns (the largest probability
+    masks; caps: int64 of the padded block, the cap of each cell
+    ([physics] nu_cs_law = "critical_state"; a pair uses its receiving
+    cell's), or empty: every cell has `cap`.  Returns (the largest probability
     used, the number of moves): the driver checks the first when crushing
     can create sizes outside the range dt was chosen for; the second tells
     it whether anything moved.  faces: the y-face move counts of
@@ -249,8 +252,9 @@ def vertical_substep(block, pairs, draw, params, faces):
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, pow_neg_e, drift_scale, second, wall = params
+    cap, pow_neg_e, drift_scale, second, wall, caps = params
     has_wall = wall.size > 0            # masks ([[mask]]): wall[z, y, x] = 1 for a masked cell
+    per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
     acting, n_even, n_odd = acting_layers(key0, key1, step, LAYER_TAG, M, second)
@@ -275,12 +279,13 @@ def vertical_substep(block, pairs, draw, params, faces):
                     continue                # a masked cell takes part in no pair
                 n_low = start[lz, lj, lx]
                 n_up = start[lz, lj + 1, lx]
-                if n_low >= cap or n_up == 0 or n_low == M:
+                cap_low = caps[lz, lj, lx] if per_cell_cap else cap     # the receiving cell's
+                if n_low >= cap_low or n_up == 0 or n_low == M:
                     continue
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
                 moved, p_pair = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx], acting[parity],
-                                               n_low, M, gid, key0, key1, step, c3, order_c3, cap,
+                                               n_low, M, gid, key0, key1, step, c3, order_c3, cap_low,
                                                drift_scale[lz, lj + 1, lx], pow_neg_e, scratch)
                 p_max = max(p_max, p_pair)
                 if moved:
@@ -452,7 +457,7 @@ def _take(donor, receiver, layers, n, room, c0, hi, step, order_c3, key0, key1):
 def lateral_substep(block, axis, pairs, draw, params, faces):
     """Sideways diffusion across pairs (pair_lo[p], pair_lo[p]+1) along axis
     (0 = z or 2 = x); block, pairs and draw as for vertical_substep.
-    params = (cap, thresholds, lat_threshold, rows, walls): thresholds[g] is the
+    params = (cap, thresholds, lat_threshold, rows, walls, bulk, caps): thresholds[g] is the
     gate's threshold T (grains) of the pair whose lower column has global
     index g along axis; lat_threshold[code] = floor(P_lat(size) * 2**32);
     rows = (wide, shift): wide[z, y + shift, x] = the count of the padded
@@ -464,13 +469,17 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     with a masked cell takes no part, and a masked cell reads as cap in the
     gate window; bulk = (bulk_min, floor_rows, free_draw): a pair inside
     the bulk (_in_bulk; bulk_min > M: never) skips the angle-of-repose gate
-    and diffuses freely in both directions (_free_pair).  faces: as for
+    and diffuses freely in both directions (_free_pair); caps: as for
+    vertical_substep (a move fills its receiver up to that cell's cap; the
+    gate's thresholds and full-row tests, the masks' and the floor's rows
+    in the window and bulk_min keep the scalar `cap`).  faces: as for
     vertical_substep, along axis.  Returns the number of moves."""
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, thresholds, lat_threshold, rows, walls, bulk = params
+    cap, thresholds, lat_threshold, rows, walls, bulk, caps = params
     count_faces = faces.shape[0] > 0
+    per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
     wide, shift = rows
     bulk_min, floor_rows, free_draw = bulk
     wall, wall_rows = walls             # masks: of the block, and of wide's rows (uint8; empty without)
@@ -513,16 +522,20 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 w = y + shift               # the pair's row in wide
                 n_a = wide[z, w, x]
                 n_b = wide[z2, w, x2]
+                cap_a = caps[z, y, x] if per_cell_cap else cap
+                cap_b = caps[z2, y2, x2] if per_cell_cap else cap
                 # Nothing moves between two empty cells or two full ones.
-                if (n_a == 0 and n_b == 0) or (n_a >= cap and n_b >= cap):
+                if (n_a == 0 and n_b == 0) or (n_a >= cap_a and n_b >= cap_b):
                     continue
                 if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
                     gz = pair_gid[p] if axis == 0 else offset[0] + z - owned[0, 0]
                     gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
                     gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
-                    ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
-                                        step, free_c3, order_c3, back_order_c3, cap, lat_threshold,
-                                        free_draw, scratch, back)
+                    # _free_pair's rooms are cap - n_b and cap - n_a: with per-cell
+                    # caps each count goes in shifted by its cell's cap above `cap`.
+                    ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a - (cap_a - cap),
+                                        n_b - (cap_b - cap), M, gid, key0, key1, step, free_c3, order_c3,
+                                        back_order_c3, cap, lat_threshold, free_draw, scratch, back)
                     counts[z, y, x] += ba - ab
                     counts[z2, y2, x2] += ab - ba
                     total += ab + ba
@@ -553,13 +566,13 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 gid = _global_linear(gz, gy, gx, gshape)
                 if excess > 0:
                     moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], col_b[2], excess,
-                                          M, gid, key0, key1, step, c3, order_c3, cap,
+                                          M, gid, key0, key1, step, c3, order_c3, cap_b,
                                           lat_threshold, every_layer, scratch)
                     counts[z, y, x] -= moved
                     counts[z2, y2, x2] += moved
                 else:
                     moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], col_a[2], -excess,
-                                          M, gid, key0, key1, step, c3, order_c3, cap,
+                                          M, gid, key0, key1, step, c3, order_c3, cap_a,
                                           lat_threshold, every_layer, scratch)
                     counts[z2, y2, x2] -= moved
                     counts[z, y, x] += moved

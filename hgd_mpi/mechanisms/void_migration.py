@@ -14,6 +14,12 @@ holds (docs/model.md, "Void migration").
     the pair only (docs/model.md, "Angle of repose"; the kernel's _gate);
     "surface": a pair whose window rows all hold >= ceil(cap/2) grains in
     both columns, away from the floor, skips that gate (the kernel's _in_bulk)
+    nu_cs_law = "critical_state": each receiving cell has its own cap, from
+    the mean pressure p of the [stress] field by the critical state line
+    e = e_Gamma - lambda (p / p_a)^xi of Li & Wang (1998), nu = 1 / (1 + e)
+    (CriticalStateCaps; docs/model.md, "Pressure-dependent nu_cs"); the
+    gate's thresholds and full-row tests and the bulk rule keep the cap of
+    [physics] nu_cs
 
 Sub-steps 0, 1: y pairs, each block of four k-layers on a parity drawn per
 step (first one parity, then the other); 2, 3: x pairs (2-D), the order of
@@ -30,7 +36,7 @@ from ..kernels.void_migration import drift_scales, lateral_substep, vertical_sub
 from ..masks import padded_wall
 from ..rates import DIFFUSION, DRIFT, diffusion_probability
 from ..rng import STREAM_MOVE
-from ..schema import Key
+from ..schema import Key, SceneError
 from .base import BOTH, Mechanism, SubStep
 
 Y_AXIS, X_AXIS = 1, 2
@@ -64,6 +70,53 @@ def bulk_min_grains(cap):
     half the cap, the level at which hgd_mpi.deposit puts a free surface
     (nu = nu_cs / 2).  A row below it is at or above a surface."""
     return (cap + 1) // 2
+
+
+# Li & Wang (1998) normalise the mean pressure by the atmospheric one.
+ATMOSPHERIC_PRESSURE = 101325.0      # Pa
+
+
+def critical_state_nu(p, nu_cs, lam, xi):
+    """The critical solid fraction at mean pressure p [Pa] on the critical
+    state line of Li & Wang (1998), e_cs = e_Gamma - lambda (p / p_a)^xi,
+    nu = 1 / (1 + e), with e_Gamma = 1 / nu_cs - 1 (so nu_cs is the value at
+    p = 0), clipped to [nu_cs, 1] (e <= 0 is a full column).  For tests and
+    reports; the kernels take CriticalStateCaps' integer caps."""
+    p = np.maximum(np.asarray(p, dtype=np.float64), 0.0)
+    e = (1.0 / nu_cs - 1.0) - lam * (p / ATMOSPHERIC_PRESSURE) ** xi
+    return np.where(e <= 0.0, 1.0, 1.0 / (1.0 + np.maximum(e, 0.0)))
+
+
+class CriticalStateCaps:
+    """The cap of every cell under nu_cs_law = "critical_state": the smallest
+    n with n / M >= nu_cs(p).  nu_cs(p) rises with p, so the cap is
+    cap_ref + (the number of n in cap_ref .. M - 1 whose pressure p_n, where
+    nu_cs(p_n) = n / M, lies below p): a table of M - cap_ref pressures
+    computed once in Python floats (the same on every rank), then only
+    comparisons per cell (np.searchsorted), so a cell's cap depends on its
+    pressure alone, bit for bit, whatever the decomposition.  Inverting the
+    law, nu_cs(p) = n / M at p_n = p_a ((e_Gamma + 1 - M / n) / lambda)^(1 / xi)."""
+
+    def __init__(self, nu_cs, lam, xi, M):
+        self.cap_ref = smallest_count_at_or_above(nu_cs, M)
+        e_gamma = 1.0 / nu_cs - 1.0
+        table = []
+        for n in range(self.cap_ref, M):
+            reach = e_gamma + 1.0 - M / n           # lambda (p_n / p_a)^xi, >= 0 from n >= cap_ref
+            table.append(math.inf if lam == 0.0 else ATMOSPHERIC_PRESSURE * (max(reach, 0.0) / lam) ** (1.0 / xi))
+        self.pressures = np.array(table, dtype=np.float64)
+
+    def of_pressure(self, p):
+        """int64 caps of the mean pressures p [Pa] (any shape)."""
+        return self.cap_ref + np.searchsorted(self.pressures, p, side="left").astype(np.int64)
+
+
+def mean_pressure(sigma_yy, sigma_xx):
+    """p = (sigma_yy + 2 sigma_xx) / 3: the mean normal stress with the
+    out-of-plane stress of a bed at rest taken equal to the horizontal one
+    (sigma_zz = sigma_xx), as in the triaxial tests the critical state line
+    is measured by."""
+    return (sigma_yy + 2.0 * sigma_xx) / 3.0
 
 
 # The gate reads two rows either side of a pair; a slope it can measure has
@@ -183,13 +236,31 @@ class VoidMigration(Mechanism):
                          choices=("surface", "gradient")),
         "void_migration": Key("bool", True, "", "run void migration (advection, diffusion, gates); "
                               "false for scenes with prescribed kinematics only"),
+        "nu_cs_law": Key("choice", "constant", "", "\"constant\": one cap ceil(nu_cs M) everywhere; "
+                         "\"critical_state\": the cap of each cell rises with its mean pressure p from the "
+                         "[stress] field, e = e_Gamma - lambda (p / 101325 Pa)^xi, nu = 1/(1 + e), nu_cs the "
+                         "value at p = 0 (Li & Wang 1998; docs/model.md, \"Pressure-dependent nu_cs\")",
+                         choices=("constant", "critical_state")),
+        "nu_cs_lambda": Key("float", 0.019, "", "lambda of nu_cs_law = \"critical_state\": the fall of the "
+                            "void ratio at p = 101325 Pa", lo=0.0, hi=10.0),
+        "nu_cs_xi": Key("float", 0.7, "", "xi of nu_cs_law = \"critical_state\": the exponent of p",
+                        lo=0.0, lo_open=True, hi=1.0),
     }
+    reads = ("stress",)                 # nu_cs_law = "critical_state" only
     changes_counts = True
     probability_grows_for_small_grains = True
     warmup = {"initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}}
     benchmark = {}
 
     # ---------------------------------------------------------- the scene
+    @classmethod
+    def check(cls, scene):
+        phy = scene.data["physics"]
+        if phy["nu_cs_law"] == "critical_state" and not scene.runs("stress"):
+            raise SceneError(f"{scene.source}: [physics] nu_cs_law = \"critical_state\" takes nu_cs from the "
+                             f"mean pressure of the stress field: add a [stress] section (model = "
+                             f"\"lithostatic\", \"janssen\" or \"propagation\"), or nu_cs_law = \"constant\"")
+
     @staticmethod
     def up_and_lateral_rates(scene):
         """Largest drift (cells per unit time) and sideways diffusivity (per
@@ -256,10 +327,19 @@ class VoidMigration(Mechanism):
         walls = (np.zeros((0, 0, 0), dtype=np.uint8),) * 2
         if sim.wall is not None:
             walls = (sim.wall, padded_wall(sc, sim.decomp, sim.decomp.halo[Y_AXIS] - 2, self.wide.shape[1]))
-        self._first = (self.cap, self.pow_neg_e, self.drift_scale, False, walls[0])
-        self._second = (self.cap, self.pow_neg_e, self.drift_scale, True, walls[0])
+        # nu_cs_law = "critical_state": the cap of every cell of the padded
+        # block (refresh_caps); an empty array otherwise (the kernels use `cap`).
+        self.cell_caps = np.zeros((0, 0, 0), dtype=np.int64)
+        self.law = None
+        if phy["nu_cs_law"] == "critical_state":
+            self.law = CriticalStateCaps(phy["nu_cs"], phy["nu_cs_lambda"], phy["nu_cs_xi"], sc.M)
+            self.cell_caps = np.full(sim.counts.shape, self.cap, dtype=np.int64)
+            self._caps_of = None            # the stress field the caps were computed from
+        self._first = (self.cap, self.pow_neg_e, self.drift_scale, False, walls[0], self.cell_caps)
+        self._second = (self.cap, self.pow_neg_e, self.drift_scale, True, walls[0], self.cell_caps)
         self._lateral = (self.cap, self.thresholds, self.lat_threshold,
-                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])), walls, self._bulk_rule())
+                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS])), walls, self._bulk_rule(),
+                         self.cell_caps)
 
     def _bulk_rule(self):
         """(bulk_min, floor_rows, free_draw) for the kernel: a pair is inside
@@ -339,10 +419,29 @@ class VoidMigration(Mechanism):
         for index, buf in received:
             wide[:, index] = buf
 
+    def refresh_caps(self):
+        """Under nu_cs_law = "critical_state": the cap of each owned cell from
+        the mean pressure of the stress field, whenever the stress
+        mechanism has computed a new field (every [stress] every steps),
+        then the halos from the neighbours (collective), so a pair that
+        straddles a block boundary uses its owner's cap on both ranks.
+        Halo cells beyond a wall take part in no pair."""
+        field = self.sim.shared("stress")
+        if field is self._caps_of:
+            return
+        self._caps_of = field
+        d = self.sim.decomp
+        owned = d.owned_slices()
+        self.cell_caps[owned] = self.law.of_pressure(mean_pressure(field["sigma_yy"], field["sigma_xx"]))
+        for axis in (Y_AXIS, X_AXIS):
+            exchange_axis(self.cell_caps, d, axis, True, True)
+
     def apply(self, substep, step, pairs):
         draw = self.sim.draw(step, substep.id)
         if substep.axis == Y_AXIS:
             if substep.id == 0:
+                if self.law is not None:
+                    self.refresh_caps()
                 if not self.one_size:
                     cells, counts = self.sim.block[:2]
                     drift_scales(cells, counts, self.sim.inv_size_of_code, self.adv_scale, self.exponent,
