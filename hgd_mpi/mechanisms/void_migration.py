@@ -246,7 +246,6 @@ class VoidMigration(Mechanism):
         "nu_cs_xi": Key("float", 0.7, "", "xi of nu_cs_law = \"critical_state\": the exponent of p",
                         lo=0.0, lo_open=True, hi=1.0),
     }
-    reads = ("stress",)                 # nu_cs_law = "critical_state" only
     changes_counts = True
     probability_grows_for_small_grains = True
     warmup = {"initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}}
@@ -426,7 +425,10 @@ class VoidMigration(Mechanism):
         then the halos from the neighbours (collective), so a pair that
         straddles a block boundary uses its owner's cap on both ranks.
         Halo cells beyond a wall take part in no pair."""
-        field = self.sim.shared("stress")
+        # Asked of the stress mechanism (check() makes sure it runs), not
+        # through Simulation.shared: `reads` is per class, and would make the
+        # field readable in every scene with void migration.
+        field = self.sim.mechanisms["stress"].shared_field("stress")
         if field is self._caps_of:
             return
         self._caps_of = field
