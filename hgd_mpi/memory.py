@@ -17,6 +17,7 @@ from .decomposition.cartesian import DecompositionError, choose_grid
 BASE_BYTES = 300 * 2**20        # interpreter, libraries, MPI and HDF5 buffers
 PER_COLUMN_BYTES = 160          # snapshot fields, initial fill indices, row tables
 FIELD_COLUMN_BYTES = 320        # [output] fields: face counts, grain-steps sum, a snapshot's temporaries
+CAP_COLUMN_BYTES = 24           # nu_cs_law = "critical_state": the int64 caps, the pressure and caps of a refresh
 GIB = 2**30
 
 
@@ -47,6 +48,8 @@ def bytes_per_rank(scene, ranks, grid=None):
     largest_face = max(columns_padded // padded[a] for a in range(3))
     halo = 4 * largest_face * M * 2            # send and receive, both sides
     fields = columns_padded * FIELD_COLUMN_BYTES if scene.data["output"]["fields"] else 0
+    if scene.data["physics"]["nu_cs_law"] == "critical_state":
+        fields += columns_padded * CAP_COLUMN_BYTES
     return BASE_BYTES + lattice + owned_copy + halo + columns_owned * PER_COLUMN_BYTES + fields
 
 
