@@ -41,7 +41,11 @@ SCENES = {
     }, 2000, 100),
     # Every column active: 400 x 200 x 100.
     "dense": (dense_bed(400), 60, 5),
+    # The same with the stress field (propagation, computed every step):
+    # its downward sweep runs rank after rank when the bed is split along y.
+    "dense_stress": (dict(dense_bed(400), stress={"model": "propagation"}), 60, 5),
 }
+DEFAULT_SCENES = ("collapse", "dense")      # what --scene all runs
 
 
 def rss_bytes():
@@ -130,7 +134,8 @@ def table_row(p):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--scene", choices=["collapse", "dense", "all"], default="all")
+    p.add_argument("--scene", choices=[*SCENES, "all"], default="all",
+                   help=f"all: {', '.join(DEFAULT_SCENES)}")
     p.add_argument("--ranks", type=int, nargs="+", default=[1, 2],
                    help="rank counts; speed-ups are against the first (default: 1 2)")
     p.add_argument("--steps", type=int, help="timed steps (default per scene)")
@@ -145,7 +150,7 @@ def main():
     if args.repeat < 1:
         p.error(f"--repeat must be at least 1, got {args.repeat}")
     warm_cache()
-    names = list(SCENES) if args.scene == "all" else [args.scene]
+    names = list(DEFAULT_SCENES) if args.scene == "all" else [args.scene]
     results = []
     print(HEADER)
     for name in names:

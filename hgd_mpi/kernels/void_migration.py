@@ -385,17 +385,23 @@ def _gate(a, b, cap, threshold):
 
 
 @numba.njit(inline="always", cache=True)
-def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows, wall_rows, has_wall):
     """Is the sideways pair at row w of `wide` inside the bulk (docs/model.md,
     "Stability models")?  Every row j-2 .. j+2 of both columns holds at least
     bulk_min grains (no free surface in the window; rows above a top wall
-    read as empty), and the window does not reach below a floor: floor_rows
-    > 0 is the first row of wide that lies above the floor plus two."""
+    read as empty), the window does not reach below a floor (floor_rows
+    > 0 is the first row of wide that lies above the floor plus two) and
+    holds no masked cell: a mask is a wall the material rests against,
+    like the floor."""
     if w < floor_rows:
         return False
     for i in range(5):
         if wide[z, w + i - 2, x] < bulk_min or wide[z2, w + i - 2, x2] < bulk_min:
             return False
+    if has_wall:
+        for i in range(5):
+            if wall_rows[z, w + i - 2, x] or wall_rows[z2, w + i - 2, x2]:
+                return False
     return True
 
 
@@ -556,7 +562,7 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 # Nothing moves between two empty cells or two full ones.
                 if (n_a == 0 and n_b == 0) or (n_a >= cap_a and n_b >= cap_b):
                     continue
-                if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows):
+                if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows, wall_rows, has_wall):
                     gz = pair_gid[p] if axis == 0 else offset[0] + z - owned[0, 0]
                     gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
                     gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)

@@ -3,7 +3,8 @@ models"): with "surface" (the default) grains inside the bulk move
 sideways freely, so
 
 (b) a steady plume of voids rising above a point source spreads as
-    sigma^2 = 2 alpha s y (the continuum limit), within 10 %, for two M;
+    sigma^2 = 2 alpha s y (the continuum limit), within 10 %, for two M at
+    nu_cs = 1 and three M at nu_cs = 0.5;
 (c) a silo filled at nu_cs drains at a constant rate while it is deep
     (W over the quarters of the deep period within 5 % of their mean) and
     its flowing zone widens upwards.
@@ -24,24 +25,25 @@ PLUME_NX, PLUME_NY, PLUME_DX = 64, 64, 0.004
 PLUME_FIT = (8, 45)          # rows fitted: above the source's floor rows, below the voids gathering on top
 
 
-def plume_variance_slope(M, stability, seeds=(8,), samples=120, every=25):
+def plume_variance_slope(M, stability, seeds=(8,), samples=120, every=25, nu_cs=1.0):
     """d sigma^2 / dy (cells) of the time-mean void fraction above the
     source (summed over runs with `seeds`), fitted over PLUME_FIT, and the
     expected 2 alpha s / dx.  The voids gather on top at about 0.1 rows a
-    hundred steps: `samples` x `every` steps keep them above the fit range."""
+    hundred steps: `samples` x `every` steps keep them above the fit range.
+    A bed filled at nu_cs < 1: the voids that move are the deficit nu_cs - nu."""
     alpha, s = 4.0, 1e-3
     voids = np.zeros((PLUME_NY, PLUME_NX))
     for seed in seeds:
         sim = Simulation({"domain": {"shape": [PLUME_NX, PLUME_NY], "M": M, "cell_size": PLUME_DX},
-                          "physics": {"nu_cs": 1.0, "repose_angle": 30.0, "alpha": alpha, "stability": stability},
-                          "grains": {"size": s}, "initial": {"kind": "filled", "nu": 1.0},
+                          "physics": {"nu_cs": nu_cs, "repose_angle": 30.0, "alpha": alpha, "stability": stability},
+                          "grains": {"size": s}, "initial": {"kind": "filled", "nu": nu_cs},
                           "outlet": {"x": [32 / PLUME_NX, 33 / PLUME_NX], "y": [0.0, 1 / PLUME_NY]},
                           "run": {"seed": seed}})
         r_up = sim.scene.u * sim.scene.dt / PLUME_DX          # the voids' rise, cells per step
         sim.step(int(55 / r_up))                              # the plume's front passes row 55
         for _ in range(samples):
             sim.step(every)
-            voids += 1.0 - sim.fields()["nu"][0]
+            voids += np.clip(nu_cs - sim.fields()["nu"][0], 0.0, None)
     x = np.arange(PLUME_NX) + 0.5
     rows = np.arange(*PLUME_FIT)
     var = []
@@ -59,6 +61,18 @@ def test_a_plume_of_voids_spreads_as_2_alpha_s_y_whatever_M(M):
     # 0.99, 1.08 (M = 8, seeds 8, 9), 1.03, 1.01 (M = 32); the test's
     # figures are in docs/model.md, "Stability models".
     slope, expected = plume_variance_slope(M, "surface", seeds=(8, 9, 10, 11) if M == 8 else (8,))
+    assert slope == pytest.approx(expected, rel=0.10), (slope, expected)
+
+
+@pytest.mark.parametrize("M", [8, 32, 100])
+def test_in_a_bed_at_nu_cs_below_1_the_deficit_spreads_as_2_alpha_s_y_whatever_M(M):
+    # At nu_cs = 0.5 a cell at the cap holds M/2 voids; only the deficit below
+    # the cap moves, each at a lone void's rates (docs/model.md "Stability
+    # models", "Mobile voids").  Measured slope / (2 alpha s): 1.009 (M = 8,
+    # seeds 8-11), 0.955 and 1.029 (M = 32, seeds 8, 9), 1.016 and 1.013
+    # (M = 100, seeds 8, 9); without the mobile-void rule 0.97 at M = 8 and
+    # 1.17 at M = 32.  10 %: the spread of single runs is about 4 %.
+    slope, expected = plume_variance_slope(M, "surface", seeds=(8, 9, 10, 11) if M == 8 else (8,), nu_cs=0.5)
     assert slope == pytest.approx(expected, rel=0.10), (slope, expected)
 
 
