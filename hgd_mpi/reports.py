@@ -298,18 +298,67 @@ REPORTS.update(comminution=comminution_report, profiles=profiles_report)
 # A cell flows in a window when at least this fraction of its layers holds
 # something else at the end of the window than at its start.
 FLOWING_CHANGE = 0.1
+# By velocity: a cell flows when its time-mean speed is at least this share
+# of the largest in its row of the hopper.
+FLOWING_SPEED_SHARE = 0.1
+
+
+def mean_velocity(f, windows):
+    """The time-mean (u, v) [m/s] over the given snapshots' windows of the
+    `velocity` dataset, (ny, nx, 2): the mean of the windows' means, each
+    cell over the windows in which it had a velocity (NaN if none)."""
+    _, _, ny, nx, _ = f["velocity"].shape
+    total, seen = np.zeros((ny, nx, 2)), np.zeros((ny, nx), dtype=np.int64)
+    for t in windows:
+        v = np.asarray(f["velocity"][t, 0, :, :, :2], dtype=np.float64)
+        ok = np.isfinite(v).all(axis=-1)
+        total += np.where(ok[..., None], v, 0.0)
+        seen += ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(seen[..., None] > 0, total / seen[..., None], np.nan)
+
+
+def hopper_flow_by_velocity(speed, open_filled, x_range, transition_row):
+    """Funnel or mass flow from the time-mean speed (ny, nx) of one hopper:
+    (flowing fraction, wall-to-centre speed ratio).  The flowing fraction is
+    the share of the open filled cells of the band (open_filled, with a
+    speed) moving at FLOWING_SPEED_SHARE or more of the fastest cell in
+    their row.  The wall-to-centre ratio is the mean over the rows of the
+    converging part (from row 2 up to the transition row) holding at least
+    three such cells of: the mean speed of the outermost open cells (next to
+    the two walls) over the row's largest speed; close to 0 when dead
+    zones rest against the walls (funnel flow), of order 1 in mass flow."""
+    x0, x1 = x_range
+    flowing = total = 0
+    ratios = []
+    for j in range(speed.shape[0]):
+        cols = x0 + np.flatnonzero(open_filled[j, x0:x1])
+        if cols.size == 0:
+            continue
+        row = speed[j, cols]
+        top = float(row.max())
+        total += cols.size
+        flowing += int(np.sum(row >= FLOWING_SPEED_SHARE * top)) if top > 0 else 0
+        if 2 <= j < transition_row and cols.size >= 3 and top > 0:
+            ratios.append(0.5 * (row[0] + row[-1]) / top)
+    return (flowing / total if total else math.nan), (float(np.mean(ratios)) if ratios else math.nan)
 
 
 def hopper_report(h5_path, out_dir):
     """Hoppers ([[mask]] kind = "hopper", one [[outlet]] each, in order):
-    the discharge rate W(t) of each outlet and the flowing fraction, the
-    share of the filled open cells of a hopper's band in which at least
+    the discharge rate W(t) of each outlet; the flowing fraction, the share
+    of the filled open cells of a hopper's band in which at least
     FLOWING_CHANGE of the layers changed between two successive snapshots
     (mass flow: close to 1; funnel flow: only a core above the outlet
-    moves), averaged over the windows of the first half of the run."""
+    moves), averaged over the windows of the first half of the run; and,
+    from the `velocity` dataset ([output] fields) averaged over the same
+    windows, the velocity field (a map of the speed with arrows), the
+    flowing fraction by velocity and the wall-to-centre speed ratio
+    (hopper_flow_by_velocity)."""
     import h5py
     from .masks import global_wall
     from .outflow import read_outflow
+    from .plots import _arrows
     with h5py.File(h5_path, "r") as f:
         n = int(f.attrs["n_snapshots"])
         scene = load_scene(str(f.attrs["scene"]))
@@ -317,12 +366,18 @@ def hopper_report(h5_path, out_dir):
         half = max(2, n // 2 + 1)
         frames = [np.asarray(lattice[t, 0]) for t in range(half)]     # (ny, nx, M) each
         nu = np.asarray(f["nu"][:n, 0])
+        # Snapshot t's velocity window spans the steps from snapshot t - 1 to t:
+        # windows 1 .. half - 1 are those of the lattice changes.
+        windows = [t for t in range(1, min(half, n)) if "velocity" in f and f["field_steps"][t] > 0]
+        velocity = mean_velocity(f, windows) if windows else None
     flow = read_outflow(h5_path)
     _, ny, nx = scene.shape
     wall = global_wall(scene)
     hoppers = [m for m in scene.masks if m["kind"] == "hopper"]
     nu_cs = scene.data["physics"]["nu_cs"]
     changed = [np.mean(frames[t] != frames[t + 1], axis=2) for t in range(len(frames) - 1)]
+    speed = np.hypot(velocity[..., 0], velocity[..., 1]) if velocity is not None else None
+    nu_mean = nu[1:half].mean(axis=0) if half > 1 else nu[0]
     rows = []
     for i, m in enumerate(hoppers):
         x0, x1 = cells_in(m["x"], nx)
@@ -336,14 +391,26 @@ def hopper_report(h5_path, out_dir):
                 fractions.append(float(np.mean(ch[filled] >= FLOWING_CHANGE)))
         w = flow["rate"][1:, i] if flow is not None and i < flow["rate"].shape[1] else np.array([])
         early = w[: max(1, len(w) // 2)]
-        rows.append({"half_angle_deg": m["half_angle"], "band_x": m["x"],
-                     "flowing_fraction": float(np.mean(fractions)) if fractions else float("nan"),
-                     "flowing_fraction_per_window": fractions,
-                     "W_kg_per_s_first_half_mean": float(np.mean(early)) if early.size else float("nan"),
-                     "W_kg_per_s": [float(x) for x in w],
-                     "grains_out": int(flow["grains"][:, i].sum()) if flow is not None else 0})
+        row = {"half_angle_deg": m["half_angle"], "band_x": m["x"],
+               "flowing_fraction": float(np.mean(fractions)) if fractions else float("nan"),
+               "flowing_fraction_per_window": fractions,
+               "W_kg_per_s_first_half_mean": float(np.mean(early)) if early.size else float("nan"),
+               "W_kg_per_s": [float(x) for x in w],
+               "grains_out": int(flow["grains"][:, i].sum()) if flow is not None else 0,
+               "flowing_fraction_velocity": float("nan"), "wall_to_centre_speed": float("nan"),
+               "mean_speed_m_per_s": float("nan"), "largest_speed_m_per_s": float("nan")}
+        if speed is not None:
+            open_filled = band & (nu_mean >= nu_cs / 2) & np.isfinite(speed)
+            transition = int(round(m["transition_height"] * ny))
+            fraction, ratio = hopper_flow_by_velocity(np.nan_to_num(speed), open_filled, (x0, x1), transition)
+            moving = speed[open_filled]
+            row.update(flowing_fraction_velocity=fraction, wall_to_centre_speed=ratio,
+                       mean_speed_m_per_s=float(moving.mean()) if moving.size else float("nan"),
+                       largest_speed_m_per_s=float(moving.max()) if moving.size else float("nan"))
+        rows.append(row)
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
+    fig, axes = plt.subplots(2, 2, figsize=(13, 10), constrained_layout=True)
+    axes = axes.ravel()
     dx = scene.data["domain"]["cell_size"]
     extent = (0, nx * dx, 0, ny * dx)
     t_map = min(len(changed) - 1, max(0, len(changed) // 2))
@@ -356,25 +423,66 @@ def hopper_report(h5_path, out_dir):
                          vmin=0, vmax=1)
     fig.colorbar(img, ax=axes[1], label="fraction of layers changed")
     axes[1].set_title(f"motion between snapshots {t_map} and {t_map + 1}\n(flowing: ≥ {FLOWING_CHANGE:g})")
+    vx = axes[2]
+    if speed is not None and np.isfinite(speed).any():
+        from matplotlib.colors import LogNorm
+        top = float(np.nanmax(speed))
+        floor = max(top * 1e-3, 1e-12)          # dead zones (speed 0) drawn at the darkest colour
+        img = vx.imshow(np.ma.masked_invalid(np.where(wall, np.nan, np.maximum(speed, floor))), origin="lower",
+                        extent=extent, cmap="magma", norm=LogNorm(vmin=floor, vmax=top), interpolation="nearest")
+        vx.imshow(np.ma.masked_where(~wall, wall), origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=2)
+        fig.colorbar(img, ax=vx, label="time-mean speed |v| [m/s] (log; at rest: darkest)")
+        X, Y, U, V, k = _arrows(velocity, np.nan_to_num(nu_mean), dx, most=24)
+        arrow_speed = np.hypot(U, V)
+        reference = float(np.percentile(arrow_speed, 95)) if arrow_speed.size else 0.0
+        if reference > 0:
+            # An arrow as long as a block moves at the 95th percentile of the block speeds.
+            vx.quiver(X, Y, U, V, color="cyan", angles="xy", scale_units="xy", scale=reference / (k * dx),
+                      width=0.003)
+        vx.set_title(f"velocity, mean over the windows of snapshots {windows[0]}–{windows[-1]}\n"
+                     f"(arrows: {k}×{k}-cell blocks, {k} cells long = {reference:.3g} m/s)")
+        for r, m in zip(rows, hoppers):
+            xc = 0.5 * sum(m["x"]) * nx * dx
+            vx.text(xc, 0.97 * ny * dx, f"{r['half_angle_deg']:g}°: moving {r['flowing_fraction_velocity']:.2f}\n"
+                    f"wall/centre {r['wall_to_centre_speed']:.3f}", ha="center", va="top", fontsize="small",
+                    bbox=dict(facecolor="white", alpha=0.8, edgecolor="none"))
+    else:
+        vx.text(0.5, 0.5, "no velocity: add [output] fields = [\"velocity\"]", ha="center", va="center",
+                transform=vx.transAxes)
+        vx.set_title("velocity")
     times = flow["time"] if flow is not None else np.array([0.0])
     for r in rows:
-        axes[2].step(times[1:len(r["W_kg_per_s"]) + 1], r["W_kg_per_s"], where="pre",
-                     label=f"half-angle {r['half_angle_deg']:g}°: flowing fraction {r['flowing_fraction']:.2f}")
-    axes[2].set_xlabel("t [s]")
-    axes[2].set_ylabel("W [kg/s per cell of depth]")
-    axes[2].set_ylim(bottom=0)
-    axes[2].set_title("discharge rate W(t)")
-    axes[2].legend(fontsize="small")
-    for ax in axes[:2]:
+        axes[3].step(times[1:len(r["W_kg_per_s"]) + 1], r["W_kg_per_s"], where="pre",
+                     label=f"half-angle {r['half_angle_deg']:g}°: flowing fraction {r['flowing_fraction']:.2f} "
+                           f"(by velocity {r['flowing_fraction_velocity']:.2f})")
+    axes[3].set_xlabel("t [s]")
+    axes[3].set_ylabel("W [kg/s per cell of depth]")
+    axes[3].set_ylim(bottom=0)
+    axes[3].set_title("discharge rate W(t)")
+    axes[3].legend(fontsize="small", loc="lower right")
+    for ax in axes[:3]:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
     path = Path(out_dir) / "hopper_report.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    result = {"report": "hopper", "hoppers": rows, "flowing_change_threshold": FLOWING_CHANGE, "plot": str(path)}
+    result = {"report": "hopper", "hoppers": rows, "flowing_change_threshold": FLOWING_CHANGE,
+              "flowing_speed_share": FLOWING_SPEED_SHARE,
+              "velocity_windows": [windows[0], windows[-1]] if windows else [], "plot": str(path)}
+    if velocity is None:
+        result["velocity_reason"] = "no velocity dataset: add [output] fields = [\"velocity\"] to the scene"
+    print("hopper report: discharge rate, flowing fraction (lattice changes; time-mean speed), wall-to-centre "
+          "speed in the converging part")
     for r in rows:
-        result[f"flowing_fraction_{r['half_angle_deg']:g}deg"] = r["flowing_fraction"]
-        result[f"W_first_half_{r['half_angle_deg']:g}deg"] = r["W_kg_per_s_first_half_mean"]
+        tag = f"{r['half_angle_deg']:g}deg"
+        result[f"flowing_fraction_{tag}"] = r["flowing_fraction"]
+        result[f"W_first_half_{tag}"] = r["W_kg_per_s_first_half_mean"]
+        result[f"flowing_fraction_velocity_{tag}"] = r["flowing_fraction_velocity"]
+        result[f"wall_to_centre_speed_{tag}"] = r["wall_to_centre_speed"]
+        print(f"  half-angle {r['half_angle_deg']:g} deg: W = {r['W_kg_per_s_first_half_mean']:.4g} kg/s (first half), "
+              f"flowing fraction {r['flowing_fraction']:.2f} (cells with >= {FLOWING_CHANGE:g} of layers changed), "
+              f"{r['flowing_fraction_velocity']:.2f} (speed >= {FLOWING_SPEED_SHARE:g} x the row's fastest), "
+              f"wall/centre speed {r['wall_to_centre_speed']:.3f}")
     return result
 
 
@@ -485,15 +593,120 @@ def janssen_report(h5_path, out_dir):
 
 REPORTS["janssen"] = janssen_report
 
+
+
+# The kinematic model of silo flow (Nedderman & Tuzun 1979): the downward
+# velocity v obeys dv/dy = B d2v/dx2 with y up from the outlet, so above a
+# point outlet v(x) is a Gaussian whose variance grows as
+# sigma^2 = sigma_0^2 + 2 B y.  A smooth vertical wall carries no sideways
+# flow, u = -B dv/dx = 0, so between walls at x = 0 and x = L the solution
+# is the Gaussian plus its mirror images in the two walls.
+KINEMATIC_HEIGHTS = (0.5, 1.0, 1.5)      # the profiles drawn, in silo widths above the floor
+KINEMATIC_FIT_RANGE = (0.25, 1.5)        # the rows fitted for B, in silo widths (see silo_report)
+
+
+def wall_image_gaussian(x, centre, sigma, width):
+    """exp(-(x - c)^2 / (2 sigma^2)) and its reflections in walls at x = 0
+    and x = width (sources at 2 k width +- centre), enough images that the
+    first one left out lies 4 sigma beyond the walls."""
+    x = np.asarray(x, dtype=np.float64)
+    images = int(math.ceil(2 * sigma / width)) + 1
+    shape = np.zeros_like(x)
+    for k in range(-images, images + 1):
+        for source in (2 * k * width + centre, 2 * k * width - centre):
+            shape += np.exp(-0.5 * ((x - source) / sigma) ** 2)
+    return shape
+
+
+def fit_wall_gaussian(x, profile, centre, width, sigma_range):
+    """Least-squares fit of a * wall_image_gaussian(x, centre, sigma, width)
+    to the profile, every point weighted equally; the centre is given.  The
+    amplitude is linear (solved exactly for each sigma); sigma is found on
+    a logarithmic grid over sigma_range and refined by golden section.
+    Returns (sigma, amplitude, rms residual / fitted peak, at_bound), with
+    at_bound True when sigma ends on an end of the range (no minimum inside)."""
+    profile = np.asarray(profile, dtype=np.float64)
+
+    def misfit(log_sigma):
+        g = wall_image_gaussian(x, centre, math.exp(log_sigma), width)
+        a = float(g @ profile) / float(g @ g)
+        return float(np.sum((profile - a * g) ** 2)), a
+
+    grid = np.linspace(math.log(sigma_range[0]), math.log(sigma_range[1]), 61)
+    values = [misfit(s)[0] for s in grid]
+    best = int(np.argmin(values))
+    at_bound = best in (0, grid.size - 1)
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    ratio = (math.sqrt(5) - 1) / 2
+    for _ in range(40):
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        if misfit(a)[0] < misfit(b)[0]:
+            hi = b
+        else:
+            lo = a
+    log_sigma = 0.5 * (lo + hi)
+    residual, amplitude = misfit(log_sigma)
+    sigma = math.exp(log_sigma)
+    peak = amplitude * float(wall_image_gaussian(np.array([centre]), centre, sigma, width)[0])
+    rms = math.sqrt(residual / profile.size) / abs(peak) if peak else math.inf
+    return sigma, amplitude, rms, at_bound
+
+
+def line_fit(x, y):
+    """Least squares y = a + b x: (b, a, standard error of b)."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    b, a = np.polyfit(x, y, 1)
+    sxx = float(np.sum((x - x.mean()) ** 2))
+    dof = x.size - 2
+    se = math.sqrt(float(np.sum((y - a - b * x) ** 2)) / dof / sxx) if dof > 0 and sxx > 0 else math.nan
+    return float(b), float(a), se
+
+
+def kinematic_profiles(v_down, centre, width, rows):
+    """Fits of the wall-image Gaussian to the time-mean downward velocity
+    v_down (ny, nx) in each of `rows` (row j at y = j + 1/2 cells above the
+    floor, x at the column centres; cells): a list of dicts y_cells,
+    sigma_cells, sigma2_cells2, amplitude, misfit (rms / peak), at_bound,
+    profile (the data)."""
+    nx = v_down.shape[1]
+    x = np.arange(nx) + 0.5
+    out = []
+    for j in rows:
+        sigma, amplitude, rms, at_bound = fit_wall_gaussian(x, v_down[j], centre, width, (0.25, 2.0 * width))
+        out.append({"row": int(j), "y_cells": j + 0.5, "sigma_cells": sigma, "sigma2_cells2": sigma ** 2,
+                    "amplitude": amplitude, "misfit": rms, "at_bound": at_bound,
+                    "profile": v_down[j].tolist()})
+    return out
+
+
 def silo_report(h5_path, out_dir):
-    """Silo discharge (scenes silo, silo_reference): the discharge rate W(t)
-    from the outflow counter between snapshots; the deep period, while the
+    """Silo discharge (scenes silo, silo_reference; docs/model.md, "Stability
+    models", (c)).
+
+    W(t): the outflow counter between snapshots.  The deep period: while the
     fill height (grains / (nx cap), cells) stays above twice the width, cut
     into four quarters of whole snapshot intervals, with W of each against
-    the 5 % criterion; and the width of the flowing zone (the lateral
-    standard deviation of the time-mean deficit nu_cs - nu over the deep
-    period) at heights of 1/2, 1 and 3/2 widths."""
+    the 5 % criterion.
+
+    The kinematic model: the `velocity` dataset ([output] fields) averaged
+    over the windows of those quarters (the mean of the windows' means; a
+    cell without a velocity in a window, fewer than one grain there, is
+    averaged over the others), its downward component v(x) in every row
+    from KINEMATIC_FIT_RANGE[0] to [1] silo widths above the floor in which
+    every cell has a mean; a fit of
+    wall_image_gaussian (unweighted least squares over every column, centre
+    fixed at the outlet's) to each row, and B from the line
+    sigma^2 = sigma_0^2 + 2 B y through the rows whose sigma lies inside the
+    search range, printed next to alpha s_bar (s_bar the mean size of the
+    grains at the start), both in cells and in metres.  Why the images and
+    not only the rows where 2 sigma stays clear of the walls: they are the
+    model's own solution with walls, and keep every row up to 1.5 widths.
+
+    Also the flowing zone as the lateral standard deviation of the
+    time-mean deficit nu_cs - nu, and the heaps left in the corners at the
+    end (deposit.surface_fit on each half) against repose_angle."""
     import h5py
+    from .deposit import surface_fit
     from .mechanisms.void_migration import smallest_count_at_or_above
     with h5py.File(h5_path, "r") as f:
         n = int(f.attrs["n_snapshots"])
@@ -511,6 +724,17 @@ def silo_report(h5_path, out_dir):
         for t in range(min(deep, 4 * per_quarter + 1)):
             deficit += np.clip(nu_cs - np.asarray(f["nu"][t, 0], dtype=np.float64), 0.0, None)
         last = np.asarray(f["nu"][n - 1, 0], dtype=np.float64)
+        first = np.asarray(f["lattice"][0, 0])
+        # The windows of snapshots 1 .. 4 per_quarter span the quarters.
+        windows = [t for t in range(1, 4 * per_quarter + 1) if "velocity" in f and f["field_steps"][t] > 0]
+        v_sum, v_seen = np.zeros((ny, nx)), np.zeros((ny, nx), dtype=np.int64)
+        for t in windows:
+            v = -np.asarray(f["velocity"][t, 0, :, :, 1], dtype=np.float64)      # downward positive
+            seen = np.isfinite(v)
+            v_sum += np.where(seen, v, 0.0)
+            v_seen += seen
+        has_velocity = "velocity" in f
+    dx = scene.data["domain"]["cell_size"]
     dt_snap = np.diff(times)
     W = np.diff(outflow) / np.where(dt_snap > 0, dt_snap, np.nan)        # grains per second
     result = {"report": "silo", "stability": scene.data["physics"]["stability"], "width_cells": nx,
@@ -533,12 +757,70 @@ def silo_report(h5_path, out_dir):
             mu = (row * x).sum() / row.sum()
             widths[frac] = float(np.sqrt((row * (x - mu) ** 2).sum() / row.sum()))
     result["flowing_zone_sd_cells"] = {f"y = {k:g} W": v for k, v in widths.items()}
+
+    # The kinematic model.
+    sizes = decode(first[first > 0])
+    s_bar = float(sizes.mean()) if sizes.size else math.nan
+    alpha = scene.data["physics"]["alpha"]
+    outlets = [cells_in(o["x"], nx) for o in scene.data["outlet"]]
+    centre = 0.5 * (min(o[0] for o in outlets) + max(o[1] for o in outlets)) if outlets else nx / 2
+    kin = {"weighting": "unweighted least squares over every column of the row",
+           "model": "a v0 [g(x - c) + its images in the walls at x = 0 and x = W], c the outlet's centre "
+                    "(fixed), sigma and the amplitude fitted",
+           "walls": "image sum: reflections in both walls (no sideways flow at a wall)",
+           "time_average": "mean of the velocity windows over the quarters of the deep period",
+           "fit_range_widths": list(KINEMATIC_FIT_RANGE), "outlet_centre_cells": centre,
+           "alpha": alpha, "s_bar_m": s_bar, "alpha_s_bar_m": alpha * s_bar, "alpha_s_bar_cells": alpha * s_bar / dx}
+    result["kinematic"] = kin
+    result["alpha_s_bar_cells"] = alpha * s_bar / dx
+    fits, fitted = [], []
+    if not has_velocity:
+        kin["reason"] = "no velocity dataset: add [output] fields = [\"velocity\"] to the scene"
+    elif not windows:
+        kin["reason"] = "the deep period spans fewer than four snapshot intervals: no time-mean velocity"
+    else:
+        # A cell that held fewer than one grain in a window (a rat-hole that
+        # empties, a crater's tip) has no velocity there: its mean is over
+        # the windows in which it had one.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v_down = np.where(v_seen > 0, v_sum / v_seen, np.nan)
+        lo, hi = (int(math.ceil(r * nx - 0.5)) for r in KINEMATIC_FIT_RANGE)
+        rows = [j for j in range(max(lo, 0), min(hi, ny - 1) + 1) if np.all(np.isfinite(v_down[j]))]
+        fits = kinematic_profiles(v_down, centre, nx, rows)
+        fitted = [r for r in fits if not r["at_bound"]]
+        kin["rows_fitted"] = [r["row"] for r in fitted]
+        kin["windows"] = len(windows)
+        # The share of the fitted rows' cells that lack a velocity in some window.
+        kin["cells_with_gaps"] = (float(np.mean(v_seen[[r["row"] for r in fitted]] < len(windows)))
+                                  if fitted else math.nan)
+        kin["profiles"] = [{k: v for k, v in r.items()} for r in fits]
+        if len(fitted) >= 3:
+            slope, intercept, se = line_fit([r["y_cells"] for r in fitted], [r["sigma2_cells2"] for r in fitted])
+            kin.update(B_cells=slope / 2, B_stderr_cells=se / 2, B_m=slope / 2 * dx, sigma0_squared_cells2=intercept,
+                       y_fitted_cells=[fitted[0]["y_cells"], fitted[-1]["y_cells"]],
+                       largest_misfit=max(r["misfit"] for r in fitted))
+            result["B_cells"] = slope / 2
+            result["B_m"] = slope / 2 * dx
+            result["B_over_alpha_s_bar"] = (slope / 2) / (alpha * s_bar / dx) if alpha * s_bar > 0 else math.nan
+            result["sigma2_slope_cells"] = slope
+            result["kinematic_largest_misfit"] = kin["largest_misfit"]
+        else:
+            kin["reason"] = (f"{len(fitted)} row(s) with a velocity in every cell and a fitted sigma inside "
+                             f"0.25 cells to 2 widths: too few for a line")
+        for frac in KINEMATIC_HEIGHTS:
+            j = int(frac * nx)
+            hit = [r for r in fits if r["row"] == j]
+            if hit:
+                result[f"sigma_cells_at_{frac:g}W"] = hit[0]["sigma_cells"]
+
     # The heaps left in the two corners at the end: one flank each.
-    from .deposit import surface_fit
-    dx = scene.data["domain"]["cell_size"]
-    heaps = [surface_fit(last[:, :nx // 2], nu_cs, dx)["angle"], surface_fit(last[:, nx // 2:], nu_cs, dx)["angle"]]
+    heap_fits = [surface_fit(last[:, :nx // 2], nu_cs, dx), surface_fit(last[:, nx // 2:], nu_cs, dx)]
+    heaps = [h["angle"] for h in heap_fits]
     result["final_heap_angles_deg"] = heaps
+    result["final_heap_left_deg"], result["final_heap_right_deg"] = heaps
     result["repose_angle_deg"] = scene.data["physics"]["repose_angle"]
+    result["final_heap_columns"] = [h["columns"] for h in heap_fits]
+
     # Printed on rank 0 with the run's output: the figures next to their criterion.
     print(f"silo report ({result['stability']}): W over the quarters of the deep period "
           f"(fill height > 2 x width = {2 * nx} cells, t < {result['deep_until_s']:.3g} s):")
@@ -551,11 +833,32 @@ def silo_report(h5_path, out_dir):
         print("  the deep period spans fewer than four snapshot intervals: no quarters")
     print("  flowing zone (sd of the mean deficit across x): " +
           ", ".join(f"{v:.2f} cells at y = {k:g} W" for k, v in widths.items()))
+    print("  kinematic model (Nedderman & Tuzun 1979): time-mean downward velocity v(x) over the deep period, "
+          "a Gaussian and its images in the walls fitted to each row (unweighted least squares over every "
+          f"column, centre at the outlet's, x = {centre:g} cells)")
+    for frac in KINEMATIC_HEIGHTS:
+        hit = [r for r in fits if r["row"] == int(frac * nx)]
+        if hit:
+            r = hit[0]
+            print(f"    y = {frac:g} W ({r['y_cells']:g} cells): sigma = {r['sigma_cells']:.2f} cells, "
+                  f"rms misfit {100 * r['misfit']:.1f} % of the peak")
+    if kin.get("cells_with_gaps"):
+        print(f"    {100 * kin['cells_with_gaps']:.0f} % of the fitted cells lack a velocity in some of the "
+              f"{kin['windows']} windows (fewer than one grain there): their means are over the others")
+    if "B_cells" in kin:
+        print(f"    sigma^2 = sigma_0^2 + 2 B y over {len(fitted)} rows, y = {kin['y_fitted_cells'][0]:g} to "
+              f"{kin['y_fitted_cells'][1]:g} cells: B = {kin['B_cells']:.3f} +- {kin['B_stderr_cells']:.3f} cells "
+              f"({kin['B_m']:.3g} m), sigma_0^2 = {kin['sigma0_squared_cells2']:.2f} cells^2")
+        print(f"    alpha s_bar = {alpha:g} x {s_bar / dx:.3g} cells = {kin['alpha_s_bar_cells']:.3f} cells "
+              f"({kin['alpha_s_bar_m']:.3g} m); B / (alpha s_bar) = {result['B_over_alpha_s_bar']:.2f}")
+    else:
+        print(f"    B not fitted: {kin.get('reason', 'no rows')}")
     print(f"  heaps in the corners at the end: {heaps[0]:.1f} and {heaps[1]:.1f} deg "
-          f"(repose_angle {result['repose_angle_deg']:g} deg)")
+          f"(repose_angle {result['repose_angle_deg']:g} deg; line fits of the free surface over "
+          f"{heap_fits[0]['columns']} and {heap_fits[1]['columns']} columns)")
+
     plt = _plt()
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True,
-                                 width_ratios=[2.2, 1])
+    fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(15, 5), constrained_layout=True, width_ratios=[2.2, 1, 1])
     ax.step(times[1:], W, where="pre", color="C0", lw=1, label="W between snapshots")
     if deep:
         ax.axvspan(0, times[deep - 1], color="0.9", label=f"deep period (fill > {2 * nx} cells)")
@@ -569,7 +872,8 @@ def silo_report(h5_path, out_dir):
     ax.set_xlabel("t [s]")
     ax.set_ylabel("W [grains/s]")
     ax.set_ylim(bottom=0)
-    ax.set_title(f"silo discharge, stability = \"{result['stability']}\"")
+    ax.set_title(f"silo discharge, stability = \"{result['stability']}\""
+                 + (f": quarters within {100 * result['W_quarter_spread']:.1f} % (criterion 5 %)" if quarters else ""))
     ax.legend(fontsize="small", loc="upper right")
     # Rows up to twice the width lie below the surface throughout the deep
     # period (apart from a crater's tip): the flowing zone, not the empty top.
@@ -582,11 +886,92 @@ def silo_report(h5_path, out_dir):
     bx.set_xlabel("x [cells]")
     bx.set_ylabel("y [cells]")
     bx.set_title("flowing zone (cyan: ±1 sd)")
+    # The heaps at the end, as deposit.png draws a deposit.
+    cx.imshow(last, origin="lower", cmap="viridis", extent=(0, nx, 0, ny), vmin=0, vmax=1, interpolation="nearest")
+    top = 0.0
+    for side, fit in enumerate(heap_fits):
+        offset = side * (nx // 2)
+        h = np.asarray(fit["heights"]) / dx
+        top = max(top, float(h.max()) if h.size else 0.0)
+        cx.plot(offset + np.arange(h.size) + 0.5, h, ".", color="white", ms=3,
+                label="surface (ν = ν_cs/2)" if side == 0 else None)
+        if math.isfinite(fit["angle"]):
+            xs = np.array(fit["x_range"]) / dx
+            cx.plot(offset + xs, (fit["intercept"] + fit["slope"] * xs * dx) / dx, "r-", lw=2,
+                    label=f"fits: {heaps[0]:.1f}°, {heaps[1]:.1f}° (φ = {result['repose_angle_deg']:g}°)"
+                    if side == 0 else None)
+    cx.set_ylim(0, max(min(ny, 3.5 * top), 4))
+    cx.set_xlabel("x [cells]")
+    cx.set_ylabel("y [cells]")
+    cx.set_title(f"the heaps at the end (t = {times[-1]:.3g} s)")
+    cx.legend(fontsize="x-small", loc="upper center")
     path = Path(out_dir) / "silo_discharge.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     result["plot"] = str(path)
+    result["plots"] = [str(path)]
+    if fits:
+        result["plots"].append(str(_plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir)))
     return result
+
+
+def _plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir):
+    """silo_velocity.png: the time-mean profiles at KINEMATIC_HEIGHTS with
+    their fits, and sigma^2 against y with the fitted line."""
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+    x = np.arange(nx) + 0.5
+    fine = np.linspace(0, nx, 400)
+    centre = kin["outlet_centre_cells"]
+    for colour, frac in zip(("C0", "C1", "C2"), KINEMATIC_HEIGHTS):
+        hit = [r for r in fits if r["row"] == int(frac * nx)]
+        if not hit:
+            continue
+        r = hit[0]
+        ax.plot(x, np.asarray(r["profile"]) * 1e3, "o", ms=3, color=colour,
+                label=f"y = {frac:g} W ({r['y_cells']:g} cells): σ = {r['sigma_cells']:.2f} cells")
+        model = r["amplitude"] * wall_image_gaussian(fine, centre, r["sigma_cells"], nx)
+        ax.plot(fine, model * 1e3, "-", color=colour, lw=1.2)
+        free = r["amplitude"] * np.exp(-0.5 * ((fine - centre) / r["sigma_cells"]) ** 2)
+        ax.plot(fine, free * 1e3, ":", color=colour, lw=0.8)
+    ax.set_xlim(0, nx)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("x [cells]")
+    ax.set_ylabel("time-mean downward velocity v [mm/s]")
+    ax.set_title("v(x) over the deep period (dots); lines: Gaussian + images in the walls,\n"
+                 "unweighted least squares over every column, centre at the outlet's;\n"
+                 "dotted: the same Gaussian without its images", fontsize="medium")
+    ax.legend(fontsize="small")
+    y = np.array([r["y_cells"] for r in fits])
+    s2 = np.array([r["sigma2_cells2"] for r in fits])
+    used = np.array([not r["at_bound"] for r in fits])
+    bx.plot(y[used], s2[used], "o", ms=3, color="C0", label="σ² of each row fitted")
+    if (~used).any():
+        bx.plot(y[~used], s2[~used], "x", color="0.5", label="σ at the search bound (left out)")
+    lo, hi = KINEMATIC_FIT_RANGE
+    bx.axvspan(lo * nx, hi * nx, color="0.93", zorder=0, label=f"fit range {lo:g}–{hi:g} W")
+    a_s = kin["alpha_s_bar_cells"]
+    if "B_cells" in kin:
+        ys = np.array([0.0, hi * nx])
+        bx.plot(ys, kin["sigma0_squared_cells2"] + 2 * kin["B_cells"] * ys, "k-", lw=1.5,
+                label=f"σ₀² + 2 B y: B = {kin['B_cells']:.3f} ± {kin['B_stderr_cells']:.3f} cells")
+        bx.plot(ys, kin["sigma0_squared_cells2"] + 2 * a_s * ys, "r--", lw=1,
+                label=f"σ₀² + 2 α s̄ y: α s̄ = {a_s:.3f} cells")
+        title = (f"B = {kin['B_cells']:.3f} cells ({kin['B_m']:.3g} m) against α s̄ = {a_s:.3f} cells "
+                 f"({kin['alpha_s_bar_m']:.3g} m):\nB / (α s̄) = {result['B_over_alpha_s_bar']:.2f}")
+    else:
+        title = f"B not fitted: {kin.get('reason', '')}"
+    bx.set_xlim(0, hi * nx * 1.05)
+    bx.set_ylim(bottom=0)
+    bx.set_xlabel("y above the floor [cells]")
+    bx.set_ylabel("σ² [cells²]")
+    bx.set_title(title, fontsize="medium")
+    bx.legend(fontsize="small", loc="upper left")
+    fig.suptitle(f"kinematic model, stability = \"{result['stability']}\" (cell size {dx:g} m)")
+    path = Path(out_dir) / "silo_velocity.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 REPORTS.update(silo=silo_report)

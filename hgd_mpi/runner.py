@@ -244,7 +244,9 @@ def _open_writer(h5_path, sim, every, first, resume_at, comm):
 def _rest_summary(scene, sim, controller, start_step, comm, log):
     """How a run until rest ended (collective), and in 2-D with void
     migration the fitted angle of the deposit's free surface, printed next
-    to repose_angle (one line from rank 0).  The same dict on every rank;
+    to repose_angle (one line from rank 0); not with an outlet or masks,
+    whose deposit is several heaps (the scene's report measures them,
+    e.g. the silo report's corner heaps).  The same dict on every rank;
     "nu" (the global solid fraction, for the plot) only on rank 0."""
     step, last = sim.step_index, controller.last_change_step
     at_rest = controller.at_rest(step)
@@ -259,7 +261,16 @@ def _rest_summary(scene, sim, controller, start_step, comm, log):
     else:
         line = (f"hgd-mpi: not at rest after [run] steps = {scene.steps} (the last change was in step {last}, "
                 f"{step - 1 - last} of the {scene.rest_steps} quiet steps rest needs); raise [run] steps")
-    if scene.ndim == 2 and scene.runs("void_migration"):
+    # An outlet or a mask leaves several heaps (a silo's two corners, the
+    # hoppers' walls): one line through every column's surface means
+    # nothing there, so it is not fitted; a report measures each heap.
+    several_heaps = scene.runs("outlet") or bool(scene.masks)
+    if scene.ndim == 2 and scene.runs("void_migration") and several_heaps:
+        report = scene.data["run"]["report"]
+        line += ("; surface angle not fitted: the scene has an outlet or masks, so the deposit is several "
+                 "heaps, not one surface" + (" (the silo report below fits each corner heap)"
+                                             if report == "silo" else ""))
+    elif scene.ndim == 2 and scene.runs("void_migration"):
         from .deposit import surface_fit
         fields = sim.fields(root=0)
         phy = scene.data["physics"]
@@ -300,7 +311,7 @@ def _plots_and_report(run, h5_path, folder, comm, log, rest=None):
         if run["report"] != "none":
             from .reports import make_report
             report = make_report(run["report"], h5_path, folder / "plots")
-            written.append(Path(report["plot"]))
+            written += [Path(p) for p in report.get("plots", [report["plot"]])]
             figures = ", ".join(f"{k} = {v:.4g}" for k, v in report.items() if isinstance(v, float))
             log(f"hgd-mpi: report in {folder / 'plots' / 'report.json'}" + (f": {figures}" if figures else ""))
         return written, report
