@@ -832,7 +832,7 @@ def silo_report(h5_path, out_dir):
     else:
         print("  the deep period spans fewer than four snapshot intervals: no quarters")
     print("  flowing zone (sd of the mean deficit across x): " +
-          ", ".join(f"{v:.2f} cells at y = {k:g} W" for k, v in widths.items()))
+          (", ".join(f"{v:.2f} cells at y = {k:g} W" for k, v in widths.items()) or "no deep period"))
     print("  kinematic model (Nedderman & Tuzun 1979): time-mean downward velocity v(x) over the deep period, "
           "a Gaussian and its images in the walls fitted to each row (unweighted least squares over every "
           f"column, centre at the outlet's, x = {centre:g} cells)")

@@ -126,6 +126,18 @@ def test_hopper_scene_reports_discharge_and_flowing_fraction(tmp_path):
         assert by_outlet.sum() == f["outflow"][-1]
     assert not lattice[:, global_wall(scene)].any()
     assert list(by_outlet) == [h["grains_out"] for h in hoppers]
+    # The velocity field (the scene writes [output] fields = ["velocity"]),
+    # averaged over the windows of the first half: the whole band moves in
+    # the steep hopper, dead zones rest on the shallow one's walls.
+    assert report["velocity_windows"] and "velocity_reason" not in report
+    for h in hoppers:
+        assert 0.0 < h["flowing_fraction_velocity"] <= 1.0
+        assert 0.0 <= h["wall_to_centre_speed"] < 1.0
+        assert 0.0 < h["mean_speed_m_per_s"] < h["largest_speed_m_per_s"] < np.inf
+    steep, shallow = hoppers
+    assert steep["wall_to_centre_speed"] > shallow["wall_to_centre_speed"]
+    assert steep["flowing_fraction_velocity"] > shallow["flowing_fraction_velocity"]
+    assert "hopper report" in r.stdout and "wall/centre speed" in r.stdout
 
 def run_small_silo(name, tmp_path, steps):
     """The silo scenes at 24 x 96, M = 20 (a 4-cell outlet), stopped after
@@ -136,22 +148,87 @@ def run_small_silo(name, tmp_path, steps):
                       "--set", "run.snapshot_every=50"), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "silo report" in r.stdout and "criterion 5 %" in r.stdout, r.stdout[-2000:]
+    assert "B / (alpha s_bar) = " in r.stdout, r.stdout[-2000:]
     report = json.loads((out / "plots" / "report.json").read_text())
-    assert (out / "plots" / "silo_discharge.png").stat().st_size > 10000
+    for png in ("silo_discharge.png", "silo_velocity.png"):
+        assert (out / "plots" / png).stat().st_size > 10000
     return report
 
 
-def test_silo_scene_drains_steadily_through_a_widening_zone(tmp_path):
-    report = run_small_silo("silo", tmp_path, 4000)          # deep until step ~3200
+@pytest.fixture(scope="module")
+def small_silo(tmp_path_factory):
+    return run_small_silo("silo", tmp_path_factory.mktemp("silo"), 4000)          # deep until step ~3200
+
+
+@pytest.fixture(scope="module")
+def small_silo_reference(tmp_path_factory):
+    return run_small_silo("silo_reference", tmp_path_factory.mktemp("silo"), 6000)   # deep until step ~5550
+
+
+def kinematic_figures(report):
+    """The kinematic-model figures of a silo report, checked to be finite."""
+    import math
+    kin = report["kinematic"]
+    assert "reason" not in kin, kin.get("reason")
+    assert kin["weighting"] and kin["walls"] and kin["fit_range_widths"] == [0.25, 1.5]
+    # Every row from 1/4 to 3/2 widths lies below the surface over the deep
+    # period (24 x 96: rows 6-36), and each is fitted.
+    assert len(kin["rows_fitted"]) >= 25, kin["rows_fitted"]
+    sigmas = [report[f"sigma_cells_at_{h}W"] for h in ("0.5", "1", "1.5")]
+    figures = [report["B_cells"], report["B_m"], report["B_over_alpha_s_bar"], kin["B_stderr_cells"]] + sigmas
+    assert all(math.isfinite(x) for x in figures), figures
+    assert report["B_m"] == pytest.approx(report["B_cells"] * 0.01)
+    assert report["alpha_s_bar_cells"] == pytest.approx(4.0 * 0.1, rel=1e-3)      # alpha 4, s/dx 0.1
+    assert report["B_over_alpha_s_bar"] == pytest.approx(report["B_cells"] / report["alpha_s_bar_cells"])
+    return sigmas
+
+
+def test_silo_scene_drains_steadily_through_a_widening_zone(small_silo):
+    report = small_silo
     assert report["stability"] == "surface"
     # Measured at this size: 0.6 % (the shipped size: 1.5 %).
     assert report["W_steady"] and report["W_quarter_spread"] <= 0.05
     widths = list(report["flowing_zone_sd_cells"].values())
     assert widths[0] < widths[1] < widths[2], widths
+    # The kinematic model: the velocity profile widens upwards, sigma^2
+    # grows with height along a line (B well above its error), and each
+    # row is a Gaussian with its wall images to a few % of its peak.
+    sigmas = kinematic_figures(report)
+    assert sigmas[0] < sigmas[1] < sigmas[2], sigmas
+    assert report["B_cells"] > 5 * report["kinematic"]["B_stderr_cells"] > 0
+    assert report["kinematic_largest_misfit"] < 0.1
 
 
-def test_silo_reference_scene_drains_through_a_rat_hole(tmp_path):
-    report = run_small_silo("silo_reference", tmp_path, 6000)   # deep until step ~5550
+def test_silo_reference_scene_drains_through_a_rat_hole(small_silo_reference, small_silo):
+    report = small_silo_reference
     assert report["stability"] == "gradient"
     # Measured at this size: 63 % (the shipped size: 101 %).
     assert not report["W_steady"] and report["W_quarter_spread"] > 0.25
+    # The rat-hole: the flowing zone is narrower at every height, and
+    # widens upwards more slowly, than with the default stability.
+    sigmas = kinematic_figures(report)
+    default = kinematic_figures(small_silo)
+    assert all(a < b for a, b in zip(sigmas, default)), (sigmas, default)
+    assert report["B_cells"] < small_silo["B_cells"]
+
+
+def test_silo_at_rest_reports_its_corner_heaps_not_one_surface(tmp_path):
+    """A silo run until rest: the one-line surface fit of a run until rest
+    is skipped (an outlet leaves two heaps), the report's corner heaps are
+    printed instead and stand near phi."""
+    out = tmp_path / "silo"
+    r = mpirun(2, hgd("run", "silo", "--output", out, "--no-progress", "--set", "domain.shape=[20,40]",
+                      "--set", "domain.M=12", "--set", "outlet.y=[0.0,0.025]", "--set", "run.snapshot_every=200"),
+               timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "at rest at step" in r.stdout and "surface angle not fitted: the scene has an outlet" in r.stdout
+    assert "surface angle " not in r.stdout.replace("surface angle not fitted", "")
+    assert not (out / "plots" / "deposit.png").exists()
+    report = json.loads((out / "plots" / "report.json").read_text())
+    assert f"heaps in the corners at the end: {report['final_heap_left_deg']:.1f} and " \
+           f"{report['final_heap_right_deg']:.1f} deg" in r.stdout
+    # 10 columns a heap, 7 of them fitted (measured 30.8 and 29.0 deg).
+    for angle in report["final_heap_angles_deg"]:
+        assert abs(angle - 30.0) <= 3.0, report["final_heap_angles_deg"]
+    # No deep period at 20 x 40: the velocity fit says why instead of failing.
+    assert "B_cells" not in report and report["kinematic"]["reason"]
