@@ -13,8 +13,13 @@ HDF5 file after the run.
     janssen      a silo at rest: the stress model's vertical stress against
                  depth and Janssen's saturation (2-D slot)
 
+    hopper       hoppers in [[mask]] walls, an outlet each: W(t), the flowing
+                 fraction (lattice changes and time-mean speed), the
+                 wall-to-centre speed, the velocity field
     silo         2-D silo with an outlet: the discharge rate W(t), W over the
-                 quarters of the deep period against 5 %, the flowing zone
+                 quarters of the deep period against 5 %, the flowing zone,
+                 the time-mean velocity against the kinematic model (B
+                 next to alpha s_bar), the heaps left in the corners
 """
 import json
 import math
