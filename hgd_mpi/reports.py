@@ -946,7 +946,7 @@ def _plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir):
     ax.set_title("v(x) over the deep period (dots); lines: Gaussian + images in the walls,\n"
                  "unweighted least squares over every column, centre at the outlet's;\n"
                  "dotted: the same Gaussian without its images", fontsize="medium")
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="best")
     y = np.array([r["y_cells"] for r in fits])
     s2 = np.array([r["sigma2_cells2"] for r in fits])
     used = np.array([not r["at_bound"] for r in fits])
