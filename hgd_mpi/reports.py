@@ -940,13 +940,14 @@ def _plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir):
         free = r["amplitude"] * np.exp(-0.5 * ((fine - centre) / r["sigma_cells"]) ** 2)
         ax.plot(fine, free * 1e3, ":", color=colour, lw=0.8)
     ax.set_xlim(0, nx)
-    ax.set_ylim(bottom=0)
+    # Headroom above the highest profile for the legend.
+    ax.set_ylim(0, 1.45 * max(ax.get_ylim()[1], 1e-9))
     ax.set_xlabel("x [cells]")
     ax.set_ylabel("time-mean downward velocity v [mm/s]")
     ax.set_title("v(x) over the deep period (dots); lines: Gaussian + images in the walls,\n"
                  "unweighted least squares over every column, centre at the outlet's;\n"
                  "dotted: the same Gaussian without its images", fontsize="medium")
-    ax.legend(fontsize="small", loc="best")
+    ax.legend(fontsize="small", loc="upper right")
     y = np.array([r["y_cells"] for r in fits])
     s2 = np.array([r["sigma2_cells2"] for r in fits])
     used = np.array([not r["at_bound"] for r in fits])
