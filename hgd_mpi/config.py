@@ -108,7 +108,8 @@ CORE_SCHEMA = {
         "plots": Key("bool", True, "", "write PNG maps/profiles at the end"),
         "progress": Key("bool", True, "", "progress bar on rank 0"),
         "report": Key("choice", "none", "", "compare the run with its reference solution (1-D and 0-D "
-                      "scenes, the hopper, the janssen silo; silo: the discharge rate of a 2-D silo; plots and report.json)",
+                      "scenes, the hopper, the janssen silo; silo: the discharge rate of a 2-D silo and its "
+                      "velocity profiles against the kinematic model; plots and report.json)",
                       choices=("none", "mixing", "segregation", "comminution", "profiles", "hopper", "janssen",
                                "silo")),
     },
