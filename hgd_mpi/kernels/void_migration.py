@@ -20,10 +20,16 @@ comes first is drawn per step (rng.step_bit).  Their pairs are disjoint
 columns; the angle-of-repose gate of a pair at row j reads the counts of
 both columns in rows j-2 .. j+2 as they were at the start of the
 sub-step, so each pair's decisions are independent of the other pairs'.
+With `stability = "surface"` a pair whose window lies inside the bulk
+(no row of it below half the cap in either column, none below the floor)
+skips that gate: each grain with a void beside it moves across with
+P_lat, in both directions at once, drawn by geometric gaps on the
+FREE_SLOT bit of counter word 3 (_free_pair).
 
 The gates (nu_cs, and the angle-of-repose threshold for sideways moves)
 are checked against the moves a pair accepts, so a pair never overshoots
-a gate: a column never exceeds ceil(nu_cs*M) grains by motion.  Every
+a gate: a column never exceeds ceil(nu_cs*M) grains by motion (its own
+cap with [physics] nu_cs_law = "critical_state").  Every
 candidate cell of a pair (void on one side, grain on the other) is
 decided at once, without branches; when the gates allow fewer moves than
 were accepted, the accepted candidates are taken in cyclic order from a
@@ -44,13 +50,14 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32
+from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, uniform01
 
 LAYER_TAG = 0          # rng.layer_classes tag of the vertical void sub-steps
 from .columns import column_sum
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
+FREE_SLOT = 1 << 23    # counter word 3 bit of a free pair's draws ("surface" stability, bulk pairs)
 
 
 @numba.njit(inline="always", cache=True)
@@ -95,6 +102,23 @@ def _candidates(receiver, donor, acting, M, scratch):
         cand[n] = k
         n += mask[k]
     return n
+
+
+@numba.njit(inline="always", cache=True)
+def _mobile_share(n_rec, n_donor, cap, M):
+    """The factor on a pair's move probabilities that makes a receiver below
+    the cap move only its mobile voids ("surface" stability, docs/model.md
+    "Stability models"): of its M - n_rec voids, cap - n_rec are mobile, and
+    about (M - n_rec) n_donor / M of them face a grain in the donor; each
+    candidate moves with P (cap - n_rec) M / ((M - n_rec) n_donor), so the
+    deficit moves at the rate of a lone void whatever M.  1.0 where that
+    exceeds 1 (nu_cs = 1: every void is mobile).  Counts at the start of
+    the sub-step, so no pair's factor depends on the order of the pairs."""
+    room = cap - n_rec
+    movable = (M - n_rec) * n_donor
+    if room * M >= movable:
+        return 1.0
+    return room * M / movable
 
 
 @numba.njit(inline="always", cache=True)
@@ -147,11 +171,12 @@ def _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, ke
 
 
 @numba.njit(inline="always", cache=True)
-def _vertical_pair(lower, upper, acting, n_low, M, gid, key0, key1, step, c3,
-                   order_c3, cap, rate_scale, pow_neg_e, scratch):
+def _vertical_pair(lower, upper, acting, n_low, n_up, M, gid, key0, key1, step, c3,
+                   order_c3, cap, rate_scale, pow_neg_e, deficit, scratch):
     """Voids in `lower` swap with grains above them in `upper`, on the
     acting layers, while the lower column stays below the cap.  The rate
-    of the grain of code c is rate_scale * pow_neg_e[c] cells per step.
+    of the grain of code c is rate_scale * pow_neg_e[c] cells per step;
+    deficit: only the lower column's mobile voids move (_mobile_share).
     Returns the number of moves and the largest probability used."""
     n_cand = _candidates(lower, upper, acting, M, scratch)
     if n_cand == 0:
@@ -159,13 +184,14 @@ def _vertical_pair(lower, upper, acting, n_low, M, gid, key0, key1, step, c3,
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+    share = _mobile_share(n_low, n_up, cap, M) if deficit else 1.0
     cand = scratch.cand
     n_acc = 0
     x_max = 0.0
     for i in range(n_cand):
         x = (math.sqrt(1.0 + 2.0 * rate_scale * pow_neg_e[upper[cand[i]]]) - 1.0) * _TWO32
         x_max = max(x_max, x)
-        n_acc = _accept(i, x, n_acc, scratch)
+        n_acc = _accept(i, x * share, n_acc, scratch)
     moves = _move(upper, lower, n_acc, cap - n_low, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
     return moves, x_max / _TWO32
 
@@ -228,14 +254,17 @@ def vertical_substep(block, pairs, draw, params, faces):
     (cells, counts, owned, offset, gshape) (see kernels/); pairs = (pair_lo,
     pair_gid): local y indices of the lower cells and their global y
     indices, both parities; draw = (key0, key1, step, substep); params =
-    (cap, pow_neg_e, drift_scale, second, wall): cap = ceil(nu_cs*M), a column
+    (cap, pow_neg_e, drift_scale, second, wall, deficit, caps): cap = ceil(nu_cs*M), a column
     holding cap grains or more receives none; the rate of a grain of code
     c is r = drift_scale[column above] * pow_neg_e[c] = (u dt/dy) (s_h/s)^e
     cells per step (drift_scales, start of the step), and the move probability
     P = sqrt(1 + 2 r) - 1 delivers it exactly (hgd_mpi/rates.py); second:
     the step's second vertical sub-step; wall: uint8 of the padded block,
     1 for a masked cell (a pair with one takes no part), empty without
-    masks.  Returns (the largest probability
+    masks; deficit: only a receiver's mobile voids move ("surface"
+    stability, _mobile_share); caps: int64 of the padded block, the cap of each cell
+    ([physics] nu_cs_law = "critical_state"; a pair uses its receiving
+    cell's), or empty: every cell has `cap`.  Returns (the largest probability
     used, the number of moves): the driver checks the first when crushing
     can create sizes outside the range dt was chosen for; the second tells
     it whether anything moved.  faces: the y-face move counts of
@@ -243,8 +272,9 @@ def vertical_substep(block, pairs, draw, params, faces):
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, pow_neg_e, drift_scale, second, wall = params
+    cap, pow_neg_e, drift_scale, second, wall, deficit, caps = params
     has_wall = wall.size > 0            # masks ([[mask]]): wall[z, y, x] = 1 for a masked cell
+    per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
     acting, n_even, n_odd = acting_layers(key0, key1, step, LAYER_TAG, M, second)
@@ -269,13 +299,14 @@ def vertical_substep(block, pairs, draw, params, faces):
                     continue                # a masked cell takes part in no pair
                 n_low = start[lz, lj, lx]
                 n_up = start[lz, lj + 1, lx]
-                if n_low >= cap or n_up == 0 or n_low == M:
+                cap_low = caps[lz, lj, lx] if per_cell_cap else cap     # the receiving cell's
+                if n_low >= cap_low or n_up == 0 or n_low == M:
                     continue
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
                 moved, p_pair = _vertical_pair(cells[lz, lj, lx], cells[lz, lj + 1, lx], acting[parity],
-                                               n_low, M, gid, key0, key1, step, c3, order_c3, cap,
-                                               drift_scale[lz, lj + 1, lx], pow_neg_e, scratch)
+                                               n_low, n_up, M, gid, key0, key1, step, c3, order_c3, cap_low,
+                                               drift_scale[lz, lj + 1, lx], pow_neg_e, deficit, scratch)
                 p_max = max(p_max, p_pair)
                 if moved:
                     counts[lz, lj, lx] += moved
@@ -288,23 +319,25 @@ def vertical_substep(block, pairs, draw, params, faces):
 
 
 @numba.njit(inline="always", cache=True)
-def _lateral_pair(donor, receiver, n_rec, excess, M, gid, key0, key1, step, c3,
-                  order_c3, cap, lat_threshold, every_layer, scratch):
+def _lateral_pair(donor, receiver, n_rec, n_don, excess, M, gid, key0, key1, step, c3,
+                  order_c3, cap, lat_threshold, every_layer, deficit, scratch):
     """Grains of `donor` move sideways into voids of `receiver` while the
     receiver stays below the cap and the pair's window difference stays
     above its threshold: `excess` = S - T > 0 on entry, and each move
-    lowers S by 2, so ceil(excess / 2) moves use it up.  Returns the
-    number of moves."""
+    lowers S by 2, so ceil(excess / 2) moves use it up; deficit: only the
+    receiver's mobile voids move (_mobile_share).  Returns the number of
+    moves."""
     n_cand = _candidates(receiver, donor, every_layer, M, scratch)
     if n_cand == 0:
         return 0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+    share = _mobile_share(n_rec, n_don, cap, M) if deficit else 1.0
     cand = scratch.cand
     n_acc = 0
     for i in range(n_cand):
-        n_acc = _accept(i, np.float64(lat_threshold[donor[cand[i]]]), n_acc, scratch)
+        n_acc = _accept(i, np.float64(lat_threshold[donor[cand[i]]]) * share, n_acc, scratch)
     room = min(cap - n_rec, (excess + 1) // 2)
     return _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
 
@@ -351,11 +384,115 @@ def _gate(a, b, cap, threshold):
     return sign * (s - threshold)
 
 
+@numba.njit(inline="always", cache=True)
+def _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows, wall_rows, has_wall):
+    """Is the sideways pair at row w of `wide` inside the bulk (docs/model.md,
+    "Stability models")?  Every row j-2 .. j+2 of both columns holds at least
+    bulk_min grains (no free surface in the window; rows above a top wall
+    read as empty), the window does not reach below a floor (floor_rows
+    > 0 is the first row of wide that lies above the floor plus two) and
+    holds no masked cell: a mask is a wall the material rests against,
+    like the floor."""
+    if w < floor_rows:
+        return False
+    for i in range(5):
+        if wide[z, w + i - 2, x] < bulk_min or wide[z2, w + i - 2, x2] < bulk_min:
+            return False
+    if has_wall:
+        for i in range(5):
+            if wall_rows[z, w + i - 2, x] or wall_rows[z2, w + i - 2, x2]:
+                return False
+    return True
+
+
+@numba.njit(inline="always", cache=True)
+def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back_order_c3,
+               cap_a, cap_b, lat_threshold, free_draw, deficit, scratch, back):
+    """Free sideways diffusion inside the bulk: every layer with a grain
+    on one side and a void on the other is a candidate, and its grain
+    moves across with P_lat of its size, in both directions at once; a
+    column receives at most what keeps it below the cap (at the start of
+    the sub-step), taken in cyclic order from a random start when more
+    were accepted.  The candidates are found from the cells at the start
+    of the pair, and drawn as a Bernoulli(p_max) process by geometric
+    gaps, thinned by P_lat / p_max: event e uses words 2(e mod 2) (gap) and
+    2(e mod 2) + 1 (thinning) of Philox block e // 2 on free_c3.
+    free_draw = (p_max, h = -ln(1 - p_max)); cap_a, cap_b: the two cells'
+    caps; deficit: each direction moves only its receiver's mobile voids
+    (_mobile_share).  Returns the grains moved a -> b and b -> a."""
+    mask, cand = scratch.mask, scratch.cand
+    for k in range(M):
+        mask[k] = (a[k] == 0) != (b[k] == 0)
+    n_cand = 0
+    for k in range(M):
+        cand[n_cand] = k
+        n_cand += mask[k]
+    p_max, h = free_draw
+    if n_cand == 0 or p_max <= 0.0:
+        return 0, 0
+    # deficit: each direction only moves its receiver's mobile voids (_mobile_share).
+    share_ab, share_ba = 1.0, 1.0
+    if deficit:
+        share_ab = _mobile_share(n_b, n_a, cap_b, M)
+        share_ba = _mobile_share(n_a, n_b, cap_a, M)
+    c0 = gid & _MASK32
+    hi = (gid >> np.uint64(32)) << np.uint64(16)
+    # Accepted moves a -> b go to scratch.accepted (as layers), b -> a to back.
+    n_ab = 0
+    n_ba = 0
+    pos = -1
+    event = 0
+    while True:
+        w = philox4x32(c0, hi | np.uint64(event >> 1), step, free_c3, key0, key1)
+        e = 2 * (event & 1)
+        event += 1
+        gap = -math.log(uniform01(w[e])) / h
+        if gap >= n_cand - 1 - pos:
+            break
+        pos += 1 + int(gap)
+        k = cand[pos]
+        code = a[k] + b[k]                   # one of the two is a void
+        share = share_ab if b[k] == 0 else share_ba
+        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]) * share:
+            if b[k] == 0:
+                scratch.accepted[n_ab] = k
+                n_ab += 1
+            else:
+                back.accepted[n_ba] = k
+                n_ba += 1
+    moved_ab = _take(a, b, scratch.accepted, n_ab, cap_b - n_b, c0, hi, step, order_c3, key0, key1)
+    moved_ba = _take(b, a, back.accepted, n_ba, cap_a - n_a, c0, hi, step, back_order_c3, key0, key1)
+    return moved_ab, moved_ba
+
+
+@numba.njit(inline="always", cache=True)
+def _take(donor, receiver, layers, n, room, c0, hi, step, order_c3, key0, key1):
+    """Move the grains of layers[:n] from donor to receiver, at most `room`
+    of them (none into a column at or above the cap), in cyclic order from
+    a random start when there are more.  Returns the number moved."""
+    if n == 0 or room <= 0:
+        return 0
+    first = 0
+    taken = n
+    if n > room:
+        o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
+        first = np.int64(o0 % np.uint64(n))
+        taken = room
+    for t in range(taken):
+        i = first + t
+        if i >= n:
+            i -= n
+        k = layers[i]
+        receiver[k] = donor[k]
+        donor[k] = 0
+    return taken
+
+
 @numba.njit(cache=True)
 def lateral_substep(block, axis, pairs, draw, params, faces):
     """Sideways diffusion across pairs (pair_lo[p], pair_lo[p]+1) along axis
     (0 = z or 2 = x); block, pairs and draw as for vertical_substep.
-    params = (cap, thresholds, lat_threshold, rows, walls): thresholds[g] is the
+    params = (cap, thresholds, lat_threshold, rows, walls, bulk, caps): thresholds[g] is the
     gate's threshold T (grains) of the pair whose lower column has global
     index g along axis; lat_threshold[code] = floor(P_lat(size) * 2**32);
     rows = (wide, shift): wide[z, y + shift, x] = the count of the padded
@@ -365,14 +502,21 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     above); walls = (wall, wall_rows): uint8, 1 for a masked cell, of the
     padded block and of wide's rows (empty arrays without masks): a pair
     with a masked cell takes no part, and a masked cell reads as cap in the
-    gate window.  faces: as for vertical_substep, along axis.  Returns
-    the number of moves."""
+    gate window; bulk = (bulk_min, floor_rows, free_draw, deficit): a pair inside
+    the bulk (_in_bulk; bulk_min > M: never) skips the angle-of-repose gate
+    and diffuses freely in both directions (_free_pair); caps: as for
+    vertical_substep (a move fills its receiver up to that cell's cap; the
+    gate's thresholds and full-row tests, the masks' and the floor's rows
+    in the window and bulk_min keep the scalar `cap`).  faces: as for
+    vertical_substep, along axis.  Returns the number of moves."""
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, thresholds, lat_threshold, rows, walls = params
+    cap, thresholds, lat_threshold, rows, walls, bulk, caps = params
     count_faces = faces.shape[0] > 0
+    per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
     wide, shift = rows
+    bulk_min, floor_rows, free_draw, deficit = bulk
     wall, wall_rows = walls             # masks: of the block, and of wide's rows (uint8; empty without)
     has_wall = wall.size > 0
     if has_wall:
@@ -386,7 +530,11 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     M = cells.shape[3]
     c3 = np.uint64((STREAM_MOVE << 24) | substep)
     order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    # A free pair's draws: bit 23 of the sub-step field (sub-step ids stay below it).
+    free_c3 = c3 | np.uint64(FREE_SLOT)
+    back_order_c3 = order_c3 | np.uint64(FREE_SLOT)
     scratch = _new_scratch(M)
+    back = _new_scratch(M)
     # The two axes that are not `axis`, in (z, y, x) order.
     a0 = 1 if axis == 0 else 0
     a1 = 1 if axis == 2 else 2
@@ -409,8 +557,24 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 w = y + shift               # the pair's row in wide
                 n_a = wide[z, w, x]
                 n_b = wide[z2, w, x2]
+                cap_a = caps[z, y, x] if per_cell_cap else cap
+                cap_b = caps[z2, y2, x2] if per_cell_cap else cap
                 # Nothing moves between two empty cells or two full ones.
-                if (n_a == 0 and n_b == 0) or (n_a >= cap and n_b >= cap):
+                if (n_a == 0 and n_b == 0) or (n_a >= cap_a and n_b >= cap_b):
+                    continue
+                if bulk_min <= M and _in_bulk(wide, z, w, x, z2, x2, bulk_min, floor_rows, wall_rows, has_wall):
+                    gz = pair_gid[p] if axis == 0 else offset[0] + z - owned[0, 0]
+                    gx = pair_gid[p] if axis == 2 else offset[2] + x - owned[2, 0]
+                    gid = _global_linear(gz, offset[1] + y - owned[1, 0], gx, gshape)
+                    ab, ba = _free_pair(cells[z, y, x], cells[z2, y2, x2], n_a, n_b, M, gid, key0, key1,
+                                        step, free_c3, order_c3, back_order_c3, cap_a, cap_b, lat_threshold,
+                                        free_draw, deficit, scratch, back)
+                    counts[z, y, x] += ba - ab
+                    counts[z2, y2, x2] += ab - ba
+                    total += ab + ba
+                    if count_faces and ab + ba and lo >= owned[axis, 0]:   # counted once: by the owner of the lower cell
+                        faces[z, y, x, 0] += ab - ba
+                        faces[z, y, x, 1] += ab + ba
                     continue
                 # The window's mass difference first: in a bed below the
                 # angle of repose it is within the threshold, and no more is read.
@@ -434,15 +598,15 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     gx = pair_gid[p]
                 gid = _global_linear(gz, gy, gx, gshape)
                 if excess > 0:
-                    moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], col_b[2], excess,
-                                          M, gid, key0, key1, step, c3, order_c3, cap,
-                                          lat_threshold, every_layer, scratch)
+                    moved = _lateral_pair(cells[z, y, x], cells[z2, y2, x2], col_b[2], col_a[2], excess,
+                                          M, gid, key0, key1, step, c3, order_c3, cap_b,
+                                          lat_threshold, every_layer, deficit, scratch)
                     counts[z, y, x] -= moved
                     counts[z2, y2, x2] += moved
                 else:
-                    moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], col_a[2], -excess,
-                                          M, gid, key0, key1, step, c3, order_c3, cap,
-                                          lat_threshold, every_layer, scratch)
+                    moved = _lateral_pair(cells[z2, y2, x2], cells[z, y, x], col_a[2], col_b[2], -excess,
+                                          M, gid, key0, key1, step, c3, order_c3, cap_a,
+                                          lat_threshold, every_layer, deficit, scratch)
                     counts[z2, y2, x2] -= moved
                     counts[z, y, x] += moved
                 total += moved
