@@ -413,47 +413,51 @@ def _free_pair(a, b, n_a, n_b, M, gid, key0, key1, step, free_c3, order_c3, back
     moves across with P_lat of its size, in both directions at once; a
     column receives at most what keeps it below the cap (at the start of
     the sub-step), taken in cyclic order from a random start when more
-    were accepted.  The candidates are found from the cells at the start
-    of the pair, and drawn as a Bernoulli(p_max) process by geometric
-    gaps, thinned by P_lat / p_max: event e uses words 2(e mod 2) (gap) and
-    2(e mod 2) + 1 (thinning) of Philox block e // 2 on free_c3.
+    were accepted.  The layers 0 .. M-1 are drawn as a Bernoulli(p)
+    process by geometric gaps, p = p_max times the larger of the two
+    directions' mobile shares, and a drawn candidate is kept with
+    probability P_lat share / p (a drawn layer that is no candidate is
+    passed over): event e uses words 2(e mod 2) (gap) and 2(e mod 2) + 1
+    (thinning) of Philox block e // 2 on free_c3.  The pairs are disjoint,
+    so a pair's cells are those at the start of the sub-step.
     free_draw = (p_max, h = -ln(1 - p_max)); cap_a, cap_b: the two cells'
     caps; deficit: each direction moves only its receiver's mobile voids
     (_mobile_share).  Returns the grains moved a -> b and b -> a."""
-    mask, cand = scratch.mask, scratch.cand
-    for k in range(M):
-        mask[k] = (a[k] == 0) != (b[k] == 0)
-    n_cand = 0
-    for k in range(M):
-        cand[n_cand] = k
-        n_cand += mask[k]
     p_max, h = free_draw
-    if n_cand == 0 or p_max <= 0.0:
-        return 0, 0
     # deficit: each direction only moves its receiver's mobile voids (_mobile_share).
     share_ab, share_ba = 1.0, 1.0
     if deficit:
         share_ab = _mobile_share(n_b, n_a, cap_b, M)
         share_ba = _mobile_share(n_a, n_b, cap_a, M)
+    share_hi = max(share_ab, share_ba)
+    if p_max <= 0.0 or share_hi <= 0.0:
+        return 0, 0
+    # The layers are drawn as a Bernoulli(p) process, p the largest
+    # probability any candidate of this pair can have; a drawn layer that
+    # is not a candidate (void or grain on both sides) is passed over, a
+    # candidate is kept with its own probability / p.
+    p = p_max * share_hi
+    rate = h if share_hi == 1.0 else -math.log1p(-p)
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
     # Accepted moves a -> b go to scratch.accepted (as layers), b -> a to back.
     n_ab = 0
     n_ba = 0
-    pos = -1
+    k = -1
     event = 0
     while True:
         w = philox4x32(c0, hi | np.uint64(event >> 1), step, free_c3, key0, key1)
         e = 2 * (event & 1)
         event += 1
-        gap = -math.log(uniform01(w[e])) / h
-        if gap >= n_cand - 1 - pos:
+        gap = -math.log(uniform01(w[e])) / rate
+        if gap >= M - 1 - k:
             break
-        pos += 1 + int(gap)
-        k = cand[pos]
+        k += 1 + int(gap)
+        if (a[k] == 0) == (b[k] == 0):
+            continue                         # not a candidate
         code = a[k] + b[k]                   # one of the two is a void
         share = share_ab if b[k] == 0 else share_ba
-        if uniform01(w[e + 1]) * p_max * _TWO32 < np.float64(lat_threshold[code]) * share:
+        if uniform01(w[e + 1]) * p * _TWO32 < np.float64(lat_threshold[code]) * share:
             if b[k] == 0:
                 scratch.accepted[n_ab] = k
                 n_ab += 1

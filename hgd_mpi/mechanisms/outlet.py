@@ -84,7 +84,6 @@ class Outlet(Mechanism):
 
     @classmethod
     def check(cls, scene):
-        wall = None
         for n, out in enumerate(scene.data["outlet"]):
             where = f"{scene.source}: [outlet]" if isinstance(scene.raw["outlet"], dict) else \
                 f"{scene.source}: [[outlet]] table {n + 1}"

@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, write_scene
+from .mpijobs import hgd, mpirun, run_on_grids, write_scene
 
 FIELDS = ("velocity", "flux", "swap_rate", "shear_rate")
 STRESS = ("stress_sigma_xx", "stress_sigma_yy", "stress_sigma_xy")
@@ -86,12 +86,7 @@ def divergence(flux):
 def test_fields_are_byte_identical_on_any_rank_count_and_conserve_grains(tmp_path):
     scene = write_scene(tmp_path / "s.toml", SCENE)
     names = FIELDS + STRESS + ("lattice", "field_steps", "grains")
-    results = {}
-    for ranks, grid in ((1, None), (2, None), (3, None), (4, "2x2")):
-        out = tmp_path / f"out_{ranks}_{grid}"
-        r = mpirun(ranks, hgd("run", scene, "--output", out) + (["--grid", grid] if grid else []))
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[(ranks, grid)] = read(out, names)
+    results = run_on_grids(scene, tmp_path, read=lambda out: read(out, names))
     ref = results[(1, None)]
     assert ref["n"] == 4 and list(ref["field_steps"]) == [0, 100, 100, 100]
     # Something moved, swapped and sheared, or the comparison proves nothing.

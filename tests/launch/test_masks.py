@@ -11,7 +11,7 @@ import pytest
 from hgd_mpi.config import load_scene
 from hgd_mpi.masks import global_wall
 
-from .mpijobs import hgd, mpirun, read_run, write_scene
+from .mpijobs import hgd, mpirun, read_run, run_on_grids, write_scene
 
 # Masks on the rank boundaries: the box spans x = 10..13 of 24 columns
 # (the 2x2 and 2-rank grids cut at x = 12) and rows 9..12 of 20 (cut at
@@ -88,12 +88,7 @@ def _outlets(folder):
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("masks")
     scene = write_scene(tmp / "masks.toml", BASE)
-    out = {}
-    for ranks, grid in RUNS:
-        folder = tmp / f"out_{ranks}_{grid}"
-        r = mpirun(ranks, hgd("run", scene, "--output", folder) + (["--grid", grid] if grid else []))
-        assert r.returncode == 0, r.stderr[-3000:]
-        out[(ranks, grid)] = (read_run(folder), _outlets(folder))
+    out = run_on_grids(scene, tmp, RUNS, read=lambda folder: (read_run(folder), _outlets(folder)))
     return load_scene(str(scene)), out
 
 

@@ -7,7 +7,7 @@ pair straddling a block boundary reads its owner's cap from the halo), in
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, read_run, write_scene
+from .mpijobs import hgd, mpirun, run_on_grids, write_scene
 
 RUN = """
 [run]
@@ -52,15 +52,7 @@ every = 2
 
 
 def run_all(tmp_path, text, runs):
-    scene = write_scene(tmp_path / "scene.toml", text)
-    results = {}
-    for ranks, grid in runs:
-        out = tmp_path / f"out_{ranks}_{grid}"
-        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
-        r = mpirun(ranks, args)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[(ranks, grid)] = read_run(out)
-    return results
+    return run_on_grids(write_scene(tmp_path / "scene.toml", text), tmp_path, runs)
 
 
 @pytest.mark.parametrize("stability", ["surface", "gradient"])

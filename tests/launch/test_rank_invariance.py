@@ -11,7 +11,7 @@ import itertools
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, read_run, write_scene
+from .mpijobs import GRIDS, hgd, mpirun, read_run, run_on_grids, write_scene
 
 COMMON = """
 [run]
@@ -115,13 +115,7 @@ RUNS = [(1, None), (2, None), (3, None), (4, None), (4, "4x1"), (4, "2x2"), (4, 
 @pytest.mark.parametrize("name", list(SCENES))
 def test_byte_identical_on_any_rank_count_and_grid(name, tmp_path):
     scene = write_scene(tmp_path / f"{name}.toml", SCENES[name] + COMMON)
-    results = {}
-    for ranks, grid in RUNS:
-        out = tmp_path / f"out_{ranks}_{grid}"
-        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
-        r = mpirun(ranks, args)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[(ranks, grid)] = read_run(out)
+    results = run_on_grids(scene, tmp_path, RUNS)
     ref = results[(1, None)]
     assert ref["lattice"].shape[0] == 4
     # The state must actually change, or the comparison proves nothing.
@@ -242,14 +236,7 @@ sigma = [0.0, 2000000.0]
 def test_grain_mechanisms_are_rank_invariant(name, tmp_path):
     scene = write_scene(tmp_path / "g.toml", GRAIN_SCENES[name] + COMMON)
     one_d = "1-D" in name
-    runs = [(1, None), (2, None), (3, None)] + ([] if one_d else [(4, "2x2")])
-    results = {}
-    for ranks, grid in runs:
-        out = tmp_path / f"out_{ranks}_{grid}"
-        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
-        r = mpirun(ranks, args)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[(ranks, grid)] = read_run(out)
+    results = run_on_grids(scene, tmp_path, GRIDS[:3] if one_d else GRIDS)
     ref = results[(1, None)]
     assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
     if "crushing" in name:

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, read_run, write_scene
+from .mpijobs import hgd, mpirun, run_on_grids, write_scene
 
 FLOWING = """
 [domain]
@@ -49,13 +49,7 @@ progress = false
 
 def test_crushing_by_the_stress_field_is_rank_invariant(tmp_path):
     scene = write_scene(tmp_path / "flowing.toml", FLOWING)
-    results = {}
-    for ranks, grid in [(1, None), (2, None), (3, None), (4, "2x2")]:
-        out = tmp_path / f"out_{ranks}_{grid}"
-        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
-        r = mpirun(ranks, args)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[(ranks, grid)] = read_run(out)
+    results = run_on_grids(scene, tmp_path)
     ref = results[(1, None)]
     assert not np.array_equal(ref["lattice"][0], ref["lattice"][-1])
     assert ref["broken"][-1] > 0
