@@ -1,11 +1,13 @@
-"""Command line: ``hgd-mpi run SCENE`` (also ``python -m hgd_mpi``).
+"""Command line: ``hgd-mpi run SCENE`` (also ``python -m hgd_mpi``);
+``hgd-mpi sweep SCENE`` runs an ensemble (hgd_mpi/sweep.py).
 
 Exit status: 0 done; 2 a user error (scene, decomposition, memory, output
 folder, checkpoint), found identically on every rank, one
 ``hgd-mpi: error:`` line from rank 0; 3 stopped early by
 SIGTERM/SIGUSR1/SIGINT or --stop-after, with a checkpoint written (restart
-with --restart); 1 anything unexpected, which aborts the whole MPI job so
-that no rank is left waiting in a collective.
+with --restart); 4 a sweep that ended with failed members (its
+summary.csv says why); 1 anything unexpected, which aborts the whole MPI
+job so that no rank is left waiting in a collective.
 
 Every override (--steps, --seed, --grid, --checkpoint-*, --output, --set)
 becomes one change to the scene, checked by the schema like the file.
@@ -21,7 +23,8 @@ def _parser():
     p = argparse.ArgumentParser(
         prog="hgd-mpi", description="Heterarchical Granular Dynamics on MPI ranks",
         epilog="exit status: 0 done, 2 a user error (one 'hgd-mpi: error:' line), 3 stopped with a "
-               "checkpoint (signal or --stop-after), 1 an internal error (the MPI job is aborted). "
+               "checkpoint (signal or --stop-after), 1 an internal error (the MPI job is aborted), "
+               "4 a sweep finished with failed members (its summary.csv says why). "
                "A run locks its output folder (OUTPUT/.hgd-mpi.lock) and refuses a folder that holds "
                "a previous run unless given --overwrite or --restart.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -52,6 +55,19 @@ def _parser():
         q.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override any scene key, e.g. --set physics.nu_cs=0.6 --set grains.sizes=[1e-3,2e-3] "
                             "(a TOML value; repeatable; the other options are applied after it)")
+    w = sub.add_parser("sweep", help="run an ensemble: every combination of --set values times every seed, "
+                                     "each member on its own group of ranks (docs/cluster.md, Sweeps)")
+    w.add_argument("scene")
+    w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                   help="a swept key and its values (TOML values separated by commas; repeatable: members "
+                        "are every combination); one value is a change to every member")
+    w.add_argument("--seeds", metavar="LIST", help="seeds of each combination, e.g. 1-8 or 1,3,10-12 "
+                                                   "(default: [sweep] seeds, else the scene's seed)")
+    w.add_argument("--ranks-per-member", type=int, metavar="R",
+                   help="ranks of each member (must divide the job's ranks; default [sweep] ranks_per_member, 1)")
+    w.add_argument("--output", help="the sweep's folder (default [sweep] output, else [run] output); a rerun "
+                                    "into the same folder runs only the unfinished members")
+    w.add_argument("--retry-failed", action="store_true", help="run the members recorded as failed again too")
     sub.add_parser("keys", help="print the table of scene keys (markdown)")
     sub.add_parser("scenes", help="list the shipped scenes")
     sub.add_parser("warmup", help="compile and cache every Numba kernel (run once, on one process, "
@@ -118,6 +134,31 @@ def _check_report(scene, ranks):
             + (f"; {repose}" if repose else ""))
 
 
+class SweepMembersFailed(Exception):
+    """A sweep ended with members recorded as failed (summary.csv says why)."""
+
+
+EXIT_MEMBERS_FAILED = 4
+
+
+def _sweep(args, comm):
+    """hgd-mpi sweep: plan (bad input is a SceneError on every rank), warm
+    the kernels once, run the members on sub-communicators."""
+    from .config import load_scene
+    from .sweep import plan_sweep, run_sweep
+    plan = plan_sweep(load_scene(_resolve_scene(args.scene)), args.set, args.seeds, args.ranks_per_member,
+                      args.output, comm.Get_size())
+    if comm.Get_size() > 1:
+        if comm.Get_rank() == 0:
+            from .warmup import warm_kernels
+            warm_kernels()
+        comm.Barrier()
+    rows = run_sweep(plan, comm, log=lambda line: print(line, flush=True), retry_failed=args.retry_failed)
+    if any(r["status"] != "done" for r in rows):
+        raise SweepMembersFailed()
+    return 0
+
+
 def main(argv=None):
     args = _parser().parse_args(argv)
     if args.command == "keys":
@@ -146,6 +187,8 @@ def main(argv=None):
     from .runner import EXIT_CHECKPOINTED, OutputError, StoppedWithCheckpoint, run_scene
     from .simulation import ProbabilityError
     try:
+        if args.command == "sweep":
+            return _sweep(args, comm)
         scene = load_scene(_resolve_scene(args.scene)).with_changes(_overrides(args))
         if args.command == "check":
             ranks = args.ranks if args.ranks is not None else comm.Get_size()
@@ -169,6 +212,8 @@ def main(argv=None):
         return 0
     except StoppedWithCheckpoint:
         return EXIT_CHECKPOINTED
+    except SweepMembersFailed:
+        return EXIT_MEMBERS_FAILED
     except (SceneError, DecompositionError, OutputError, ParallelHDF5Missing, ProbabilityError,
             CheckpointError, NotEnoughMemory) as exc:
         if rank == 0:

@@ -133,6 +133,18 @@ CORE_SCHEMA = {
                              "and the last one; 0: never (fields and nu are in every snapshot)",
                              lo=0, hi=2**32 - 1),
     },
+    # `hgd-mpi sweep` (hgd_mpi/sweep.py, docs/cluster.md "Sweeps"); `hgd-mpi run` ignores it.
+    "sweep": {
+        "set": Key("texts", [], "", "swept keys, each \"section.key=v1,v2,...\" (TOML values); members are "
+                   "every combination of the values times every seed (--set of the command line)",
+                   valid_text="a list of \"section.key=v1,v2,...\" strings"),
+        "seeds": Key("str", None, "", "seeds of each combination, e.g. \"1-8\" or \"1,3,10-12\" (--seeds)",
+                     default_text="the [run] seed", valid_text="seed numbers and ranges a-b"),
+        "ranks_per_member": Key("int", 1, "ranks", "ranks of each member's sub-communicator; must divide the "
+                                "job's ranks (--ranks-per-member)", lo=1, hi=2**31 - 1),
+        "output": Key("str", None, "path", "folder of the sweep: one member_* folder per member, summary.csv, "
+                      "ensemble.csv, summary.png (--output)", default_text="the [run] output"),
+    },
 }
 
 
@@ -202,6 +214,10 @@ def _check_value(where, key, rule, value):
                 fail(f"unknown name {x!r}; valid names: {', '.join(rule.choices)}")
         if len(set(value)) != len(value):
             fail("a name is listed twice")
+        return list(value)
+    if rule.kind == "texts":
+        if not isinstance(value, list) or not all(isinstance(x, str) and x for x in value):
+            fail(f"expected {rule.range_text()}")
         return list(value)
     if rule.kind == "list" and rule.choices:
         if not isinstance(value, list) or len(value) not in rule.length or \
@@ -527,7 +543,7 @@ class Scene:
 
     # Sections that say how a run is carried out, not what is simulated: a
     # restart may change them.
-    RUN_SECTIONS = ("run", "decomposition", "checkpoint", "output")
+    RUN_SECTIONS = ("run", "decomposition", "checkpoint", "output", "sweep")
 
     def model_differences(self, other):
         """Names of the sections (besides RUN_SECTIONS) in which two scenes

@@ -12,7 +12,7 @@ class SceneError(ValueError):
 @dataclass(frozen=True)
 class Key:
     kind: str              # "int", "float", "bool", "str", "choice", "range", "list", "points",
-                           # "names" (a list of strings out of choices)
+                           # "names" (a list of strings out of choices), "texts" (any strings)
     default: object
     unit: str
     doc: str
@@ -24,8 +24,11 @@ class Key:
     length: tuple = ()     # allowed list lengths
     required: bool = False
     default_text: str = "" # how docs/scenes.md shows a default that is None
+    valid_text: str = ""   # the valid range in words, where the kind's own text does not fit
 
     def range_text(self):
+        if self.valid_text:
+            return self.valid_text
         if self.kind == "choice":
             return ", ".join(f'"{c}"' for c in self.choices)
         if self.kind == "names":
