@@ -186,6 +186,7 @@ def main(argv=None):
     from .memory import NotEnoughMemory
     from .runner import EXIT_CHECKPOINTED, OutputError, StoppedWithCheckpoint, run_scene
     from .simulation import ProbabilityError
+    from .sweep import SweepStopped
     try:
         if args.command == "sweep":
             return _sweep(args, comm)
@@ -210,7 +211,7 @@ def main(argv=None):
         run_scene(scene, comm=comm, restart=args.restart, stop_after=args.stop_after,
                   overwrite=args.overwrite)
         return 0
-    except StoppedWithCheckpoint:
+    except (StoppedWithCheckpoint, SweepStopped):
         return EXIT_CHECKPOINTED
     except SweepMembersFailed:
         return EXIT_MEMBERS_FAILED

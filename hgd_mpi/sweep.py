@@ -289,7 +289,18 @@ def figures(summary):
                 except (TypeError, ValueError):
                     pass
     walk("", summary or {})
+    if "cells" in out and "steps_run" in out:
+        out["cell_updates"] = out["cells"] * out["steps_run"]     # the cost, next to the wall time
     return out
+
+
+def _plot_order(name):
+    """Physics first (report, rest, grains), then counts, then timings."""
+    if name.startswith(("report.", "rest.")):
+        return 0
+    if name.endswith("_seconds") or name.startswith("cell_updates_per"):
+        return 2
+    return 1
 
 
 def _prepare_folder(plan, comm, retry_failed):
@@ -329,10 +340,11 @@ def _prepare_folder(plan, comm, retry_failed):
 def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGREE_SECONDS):
     """Run the plan's unfinished members on groups of plan.ranks_per_member
     ranks of comm, then write the summary (rank 0).  Returns the summary
-    rows (every rank).  Raises runner.StoppedWithCheckpoint when a signal
-    stopped a member (its checkpoint lets a rerun continue it)."""
+    rows (every rank).  Raises SweepStopped when a signal stopped it (a
+    member stopped mid-run wrote a checkpoint a rerun continues from)."""
     from mpi4py import MPI
     from .outputs import OutputLock, on_root
+    from .stepping import StopSignals
     comm = MPI.COMM_WORLD if comm is None else comm
     rank, size = comm.Get_rank(), comm.Get_size()
     rpm = plan.ranks_per_member
@@ -351,18 +363,23 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
         group = rank // rpm
         sub = comm.Split(group, rank)
         agree = sub.Dup()              # only for agreeing on a member's outcome
-        stopped = None
-        try:
-            for k in todo[group::n_groups]:
-                stopped = _run_member(plan.members[k], sub, agree, log, agree_seconds)
-                if stopped is not None:
-                    break
-        finally:
-            agree.Free()
-            sub.Free()
-        # Every group is done (or stopped): the summary, from the markers.
-        stops = [s for s in comm.allgather(None if stopped is None else (stopped.step, str(stopped.path)))
-                 if s]
+        stopped = False
+        # A stop signal between members (a run inside catches its own and
+        # stops with a checkpoint) ends the group before its next member.
+        with StopSignals() as between:
+            try:
+                for k in todo[group::n_groups]:
+                    if sub.allreduce(between.received or 0, op=MPI.MAX):
+                        stopped = True
+                        break
+                    if _run_member(plan.members[k], sub, agree, log, agree_seconds):
+                        stopped = True
+                        break
+            finally:
+                agree.Free()
+                sub.Free()
+            # Every group is done (or stopped): the summary, from the markers.
+            stopped = any(comm.allgather(stopped))
         rows = on_root(comm, lambda: write_summary(plan))
         if rank == 0:
             failed = [r for r in rows if r["status"] != "done"]
@@ -373,10 +390,17 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
     finally:
         if rank == 0:
             lock.release()
-    if stops:
-        from .runner import StoppedWithCheckpoint
-        raise StoppedWithCheckpoint(*stops[0])
+    if stopped:
+        unfinished = sum(r["status"] == "not run" for r in rows)
+        if rank == 0:
+            log(f"hgd-mpi: sweep stopped by a signal with {unfinished} member(s) unfinished (a member stopped "
+                f"mid-run wrote a checkpoint); run the same command again to continue")
+        raise SweepStopped(unfinished)
     return rows
+
+
+class SweepStopped(Exception):
+    """A signal stopped the sweep; a rerun continues it (exit status 3)."""
 
 
 def _member_errors():
@@ -393,7 +417,7 @@ def _member_errors():
 
 def _run_member(member, sub, agree, log, agree_seconds):
     """One member on the group communicator `sub`; writes its marker.
-    Returns the StoppedWithCheckpoint of a signal, else None."""
+    Returns True when a signal stopped it (with a checkpoint), else None."""
     from .io.checkpoint import CheckpointError, list_checkpoints
     from .runner import StoppedWithCheckpoint, run_scene
     lead = sub.Get_rank() == 0
@@ -405,16 +429,21 @@ def _run_member(member, sub, agree, log, agree_seconds):
             f.write(line + "\n")
 
     t0 = time.perf_counter()
-    status, error, summary, stopped = "done", "", None, None
+    status, error, summary = "done", "", None
+    has_checkpoint = started_before = prepared = None
     if lead:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / MARKER).unlink(missing_ok=True)       # a failed member run again (--retry-failed)
-        ckpt = folder / member.scene.data["checkpoint"]["folder"]
-        has_checkpoint = bool(list_checkpoints(ckpt))
-        started_before = has_checkpoint or (folder / "scene.toml").exists() or (folder / "snapshots.h5").exists()
-    else:
-        has_checkpoint = started_before = None
-    has_checkpoint, started_before = sub.bcast((has_checkpoint, started_before), root=0)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / MARKER).unlink(missing_ok=True)       # a failed member run again (--retry-failed)
+            has_checkpoint = bool(list_checkpoints(folder / member.scene.data["checkpoint"]["folder"]))
+            started_before = has_checkpoint or (folder / "scene.toml").exists() or (folder / "snapshots.h5").exists()
+        except OSError as exc:
+            prepared = f"OSError: cannot prepare the member folder {folder}: {exc.strerror or exc}"
+    has_checkpoint, started_before, prepared = sub.bcast((has_checkpoint, started_before, prepared), root=0)
+    if prepared:
+        if lead:
+            log(f"hgd-mpi: sweep: {label} failed: {prepared}")
+        return None
     if lead:
         how = "resuming from its checkpoint" if has_checkpoint else ("restarting" if started_before else "")
         log(f"hgd-mpi: sweep: {label} started" + (f" ({how})" if how else ""))
@@ -428,8 +457,8 @@ def _run_member(member, sub, agree, log, agree_seconds):
                 raise
             # No usable checkpoint after all (e.g. one torn by the stop): from the start.
             summary = run_scene(member.scene, comm=sub, log=member_log, overwrite=True)
-    except StoppedWithCheckpoint as exc:
-        stopped, status = exc, None
+    except StoppedWithCheckpoint:
+        status = None
     except _member_errors() as exc:
         status, error = "failed", f"{type(exc).__name__}: {exc}"
     except Exception as exc:                    # noqa: BLE001 - recorded, see below
@@ -439,13 +468,16 @@ def _run_member(member, sub, agree, log, agree_seconds):
             member_log(traceback.format_exc())
     seconds = time.perf_counter() - t0
     status, error = _agree(member, sub, agree, status, error, agree_seconds, log)
-    if stopped is not None or status is None:
-        return stopped
+    if status is None:              # a signal stopped the run (on every rank of it)
+        return True
     if lead:
         record = {"member": label, "index": member.index, "values": member.values, "texts": member.texts,
                   "seed": member.seed, "status": status, "error": error, "ranks": sub.Get_size(),
                   "seconds": seconds, "figures": figures(summary) if status == "done" else {}}
-        _write_marker(folder, record)
+        try:
+            _write_marker(folder, record)
+        except OSError as exc:          # local file work: the member stays unfinished
+            error = (error + "; " if error else "") + f"its marker could not be written: {exc.strerror or exc}"
         log(f"hgd-mpi: sweep: {label} {status} in {seconds:.1f} s" + (f": {error}" if error else ""))
     return None
 
@@ -583,6 +615,7 @@ def plot_summary(plan, ens, names, path):
         vals = {round(r[f"{n} mean"], 12) for r in ens if math.isfinite(r[f"{n} mean"])}
         if len(vals) > 1 or (len(ens) == 1 and vals):
             varying.append(n)
+    varying.sort(key=_plot_order)           # stable: the summary's order within each kind
     shown = varying[:30]
     cols = min(4, max(1, len(shown)))
     nrows = max(1, math.ceil(len(shown) / cols))

@@ -207,3 +207,54 @@ def sweep_error(tmp_path, ranks, *args):
 def test_ranks_per_member_must_fit_the_job(tmp_path):
     assert "more than the 2 rank(s)" in sweep_error(tmp_path, 2, "--ranks-per-member", "3")
     assert "does not divide the 3 ranks" in sweep_error(tmp_path, 3, "--ranks-per-member", "2")
+
+
+# Exceptions that are not agreed errors, injected into the run of some
+# members (the engine has none to offer on purpose): member 1 raises on
+# both of its ranks, member 2 on rank 1 only, while rank 0 goes on into the
+# run and waits in its first collective.
+INJECTED = """
+import sys
+from pathlib import Path
+from mpi4py import MPI
+import hgd_mpi.runner
+from hgd_mpi.sweep import plan_sweep, run_sweep
+
+real_run_scene = hgd_mpi.runner.run_scene
+
+def run_scene(scene, comm=None, **kw):
+    member = int(Path(scene.data["run"]["output"]).name.split("_")[1])
+    if member == 1 or (member == 2 and comm.Get_rank() == 1):
+        raise RuntimeError(f"injected on rank {comm.Get_rank()}")
+    return real_run_scene(scene, comm=comm, **kw)
+
+if sys.argv[3] == "inject":
+    hgd_mpi.runner.run_scene = run_scene
+plan = plan_sweep(sys.argv[1], ["physics.repose_angle=20,25,30,35"], None, 2, sys.argv[2], MPI.COMM_WORLD.Get_size())
+run_sweep(plan, MPI.COMM_WORLD, log=lambda line: print(line, flush=True), agree_seconds=3.0)
+"""
+
+
+def test_an_exception_on_some_ranks_of_a_member_aborts_instead_of_hanging(tmp_path):
+    scene = write_scene(tmp_path / "bed.toml", BED)
+    script = write_scene(tmp_path / "inject.py", INJECTED)
+    out = tmp_path / "sw"
+    r = mpirun(2, ["python", script, scene, out, "inject"], timeout=120)
+    assert r.returncode != 0 and "MPI_ABORT" in r.stderr + r.stdout, (r.returncode, r.stderr[-3000:])
+    marker = {m.name.split("_")[1]: json.loads((m / "member.json").read_text())
+              for m in members(out) if (m / "member.json").exists()}
+    assert sorted(marker) == ["0000", "0001", "0002"]           # member 3 never started
+    assert marker["0000"]["status"] == "done"
+    # Raised on both ranks: agreed, recorded, the sweep went on.
+    assert marker["0001"]["status"] == "failed"
+    assert marker["0001"]["error"] == "RuntimeError on rank 0 of the member: injected on rank 0"
+    # Raised on one rank: recorded, then the job aborted rather than hang.
+    assert marker["0002"]["status"] == "failed"
+    assert "RuntimeError on rank 1 of the member: injected on rank 1" in marker["0002"]["error"]
+    assert "did not arrive within 3 s" in marker["0002"]["error"]
+    # The rerun runs only member 3.
+    r = mpirun(2, ["python", script, scene, out, "plain"], timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "1 to run, 3 finished before" in r.stdout
+    statuses = [row["status"] for row in rows(out / "summary.csv")]
+    assert statuses == ["done", "failed", "failed", "done"]
