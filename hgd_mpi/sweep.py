@@ -232,8 +232,9 @@ def plan_sweep(scene, sets=(), seeds=None, ranks_per_member=None, output=None, w
             values = {a.name: v for a, (v, _) in zip(axes, combo)}
             texts = {a.name: t for a, (_, t) in zip(axes, combo)}
             s = base.seed if seed is None else seed
-            name = "_".join([f"member_{index:04d}"] + [f"{short[k]}={_safe(t)}" for k, t in texts.items()]
-                            + [f"seed={s}"])
+            # A key with one value is a change to every member: not in the name.
+            name = "_".join([f"member_{index:04d}"] + [f"{short[a.name]}={_safe(texts[a.name])}" for a in axes
+                                                         if len(a.values) > 1] + [f"seed={s}"])
             folder = out / name
             changes = {}
             for a, (v, _) in zip(axes, combo):

@@ -34,7 +34,9 @@ def test_members_are_the_product_of_values_and_seeds(tmp_path):
     assert len(plan.members) == 2 * 2 * 1 * 3
     m = plan.members[4]                          # seeds innermost
     assert (m.values["physics.repose_angle"], m.values["grains.sizes"], m.seed) == (20, [1e-3, 4e-3], 2)
-    assert m.folder.name == "member_0004_repose_angle=20_sizes=1e-3_4e-3_distribution=bidisperse_seed=2"
+    # (distribution has one value: a change to every member, not in the name)
+    assert m.folder.name == "member_0004_repose_angle=20_sizes=1e-3_4e-3_seed=2"
+    assert m.scene.data["grains"]["distribution"] == "bidisperse"
     assert m.scene.data["physics"]["repose_angle"] == 20.0 and m.scene.seed == 2
     assert m.scene.data["run"]["output"] == str(tmp_path / m.folder.name)
     assert "sweep" not in m.scene.raw                       # a member is a plain scene
@@ -49,8 +51,8 @@ def test_the_sweep_section_and_the_command_line_that_overrides_it(tmp_path):
     plan = plan_sweep(scene, world_size=4)
     assert (len(plan.members), plan.ranks_per_member, plan.output) == (8, 2, tmp_path / "from_scene")
     plan = plan_sweep(scene, ["physics.repose_angle=40"], "1", 1, tmp_path / "cli", world_size=4)
-    assert [m.folder.name for m in plan.members] == ["member_0000_alpha=1.0_repose_angle=40_seed=1",
-                                                     "member_0001_alpha=2.0_repose_angle=40_seed=1"]
+    assert [m.folder.name for m in plan.members] == ["member_0000_alpha=1.0_seed=1", "member_0001_alpha=2.0_seed=1"]
+    assert [m.scene.data["physics"]["repose_angle"] for m in plan.members] == [40.0, 40.0]
     with pytest.raises(SceneError, match=r"\[sweep\] ranks_per_member = 2 does not divide the 3 ranks"):
         plan_sweep(scene, world_size=3)
     with pytest.raises(SceneError, match=r"\[sweep\] set = \[3\]: expected a list of"):
