@@ -351,23 +351,24 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
     rpm = plan.ranks_per_member
     n_groups = size // rpm
     lock = OutputLock(plan.output)
-    on_root(comm, lambda: plan.output.mkdir(parents=True, exist_ok=True))
-    note = on_root(comm, lock.acquire)
-    try:
-        todo, done_before = _prepare_folder(plan, comm, retry_failed)
-        if rank == 0:
-            if note:
-                log(note)
-            log(f"hgd-mpi: sweep {plan.source}: {len(plan.members)} members ({plan.describe()}) in "
-                f"{plan.output}/; {n_groups} group(s) of {rpm} rank(s); {len(todo)} to run"
-                + (f", {done_before} finished before" if done_before else ""))
-        group = rank // rpm
-        sub = comm.Split(group, rank)
-        agree = sub.Dup()              # only for agreeing on a member's outcome
-        stopped = False
-        # A stop signal between members (a run inside catches its own and
-        # stops with a checkpoint) ends the group before its next member.
-        with StopSignals() as between:
+    # SIGTERM/SIGUSR1/SIGINT set a flag for the whole sweep (a run inside
+    # takes its own and stops with a checkpoint): a group stops before its
+    # next member; one that has none left ignores it.
+    with StopSignals() as between:
+        on_root(comm, lambda: plan.output.mkdir(parents=True, exist_ok=True))
+        note = on_root(comm, lock.acquire)
+        try:
+            todo, done_before = _prepare_folder(plan, comm, retry_failed)
+            if rank == 0:
+                if note:
+                    log(note)
+                log(f"hgd-mpi: sweep {plan.source}: {len(plan.members)} members ({plan.describe()}) in "
+                    f"{plan.output}/; {n_groups} group(s) of {rpm} rank(s); {len(todo)} to run"
+                    + (f", {done_before} finished before" if done_before else ""))
+            group = rank // rpm
+            sub = comm.Split(group, rank)
+            agree = sub.Dup()              # only for agreeing on a member's outcome
+            stopped = False
             try:
                 for k in todo[group::n_groups]:
                     if sub.allreduce(between.received or 0, op=MPI.MAX):
@@ -381,16 +382,17 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
                 sub.Free()
             # Every group is done (or stopped): the summary, from the markers.
             stopped = any(comm.allgather(stopped))
-        rows = on_root(comm, lambda: write_summary(plan))
-        if rank == 0:
-            failed = [r for r in rows if r["status"] != "done"]
-            log(f"hgd-mpi: sweep done: {len(rows) - len(failed)} of {len(rows)} members finished"
-                + (f", {len(failed)} failed or not run ({', '.join(r['member'] for r in failed[:5])}"
-                   f"{', ...' if len(failed) > 5 else ''})" if failed else "")
-                + f"; {plan.output / 'summary.csv'}, ensemble.csv, summary.png")
-    finally:
-        if rank == 0:
-            lock.release()
+            rows = on_root(comm, lambda: write_summary(plan))
+            if rank == 0:
+                failed = [r for r in rows if r["status"] != "done"]
+                log(f"hgd-mpi: sweep {'stopped' if stopped else 'done'}: {len(rows) - len(failed)} of "
+                    f"{len(rows)} members finished"
+                    + (f", {len(failed)} failed or unfinished ({', '.join(r['member'] for r in failed[:5])}"
+                       f"{', ...' if len(failed) > 5 else ''})" if failed else "")
+                    + f"; {plan.output / 'summary.csv'}, ensemble.csv, summary.png")
+        finally:
+            if rank == 0:
+                lock.release()
     if stopped:
         unfinished = sum(r["status"] == "not run" for r in rows)
         if rank == 0:
