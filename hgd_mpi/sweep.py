@@ -365,6 +365,7 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
                 log(f"hgd-mpi: sweep {plan.source}: {len(plan.members)} members ({plan.describe()}) in "
                     f"{plan.output}/; {n_groups} group(s) of {rpm} rank(s); {len(todo)} to run"
                     + (f", {done_before} finished before" if done_before else ""))
+            share = _memory_share(comm)
             group = rank // rpm
             sub = comm.Split(group, rank)
             agree = sub.Dup()              # only for agreeing on a member's outcome
@@ -374,7 +375,7 @@ def run_sweep(plan, comm=None, log=print, retry_failed=False, agree_seconds=AGRE
                     if sub.allreduce(between.received or 0, op=MPI.MAX):
                         stopped = True
                         break
-                    if _run_member(plan.members[k], sub, agree, log, agree_seconds):
+                    if _run_member(plan.members[k], sub, agree, log, agree_seconds, share):
                         stopped = True
                         break
             finally:
@@ -418,7 +419,21 @@ def _member_errors():
             CheckpointError, NotEnoughMemory)
 
 
-def _run_member(member, sub, agree, log, agree_seconds):
+def _memory_share(comm):
+    """Memory per rank of the whole job (collective): all groups run at
+    once, so a member's ranks get a share of their node's memory for every
+    rank on it, not for theirs alone (the run's own check sees its group)."""
+    from mpi4py import MPI
+    from .memory import available_bytes
+    node = comm.Split_type(MPI.COMM_TYPE_SHARED)
+    avail = available_bytes()
+    share = -1 if avail is None else avail // node.Get_size()
+    node.Free()
+    known = [x for x in comm.allgather(share) if x >= 0]
+    return min(known) if known else None
+
+
+def _run_member(member, sub, agree, log, agree_seconds, share=None):
     """One member on the group communicator `sub`; writes its marker.
     Returns True when a signal stopped it (with a checkpoint), else None."""
     from .io.checkpoint import CheckpointError, list_checkpoints
@@ -451,6 +466,10 @@ def _run_member(member, sub, agree, log, agree_seconds):
         how = "resuming from its checkpoint" if has_checkpoint else ("restarting" if started_before else "")
         log(f"hgd-mpi: sweep: {label} started" + (f" ({how})" if how else ""))
     try:
+        from .memory import NotEnoughMemory, bytes_per_rank, memory_message
+        too_big = memory_message(bytes_per_rank(member.scene, sub.Get_size()), share)
+        if too_big:
+            raise NotEnoughMemory(f"{too_big} (the job's ranks share the memory: every group runs at once)")
         try:
             summary = run_scene(member.scene, comm=sub, log=member_log,
                                 restart=folder / member.scene.data["checkpoint"]["folder"] if has_checkpoint
