@@ -181,6 +181,9 @@ def plan_sweep(scene, sets=(), seeds=None, ranks_per_member=None, output=None, w
     the same key); seeds, ranks_per_member, output: None for the [sweep]
     values.  Raises SceneError (the same on every rank) for bad input."""
     from .config import Scene, load_scene
+    from .scenes import find_scene
+    if isinstance(scene, str) and not Path(scene).exists() and find_scene(scene) is not None:
+        scene = str(find_scene(scene))          # a shipped scene by name
     scene = load_scene(scene)
     sw = scene.data["sweep"]
     raw = {k: v for k, v in scene.raw.items() if k != "sweep"}
@@ -625,13 +628,13 @@ def _number(text):
 
 
 def plot_summary(plan, ens, names, path):
-    """Each figure that differs between members against the first swept
-    key (the other keys as separate lines), mean +- standard error over
-    the seeds."""
+    """Each figure that differs between members against the first key
+    with several values (the other such keys as separate lines), mean +-
+    standard error over the seeds."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    axis_names = [a.name for a in plan.axes]
+    axis_names = [a.name for a in plan.axes if len(a.values) > 1]     # one value: not a variable
     varying = []
     for n in names:
         vals = {round(r[f"{n} mean"], 12) for r in ens if math.isfinite(r[f"{n} mean"])}

@@ -1,5 +1,5 @@
 """One run at large M, or N members at small M?  The collapse (the shipped
-scene, 100 x 50 cells, run until rest) at several repose angles phi, whose
+scene at 50 x 25 cells, run until rest) at several repose angles phi, whose
 fitted free-surface angle should be phi: `hgd-mpi sweep` at M = M_small
 with N seeds against M = M_large = N * M_small (the same cell-updates per
 combination for one large run as for the N small ones) with a few seeds.
@@ -27,12 +27,14 @@ if __package__ in (None, ""):
 from scaling._common import RESULTS, job_command, read_csv, run_job
 
 ANGLE = "rest.surface.angle"
+MAX_STEPS = 1000000        # until rest: a low phi spreads far and takes long to come to rest
 
 
-def run_sweep(out, M, seeds, phis, ranks):
-    cmd = job_command(ranks, [sys.executable, "-m", "hgd_mpi", "sweep", "collapse",
+def run_sweep(out, M, seeds, phis, ranks, shape):
+    cmd = job_command(ranks, [sys.executable, "-m", "hgd_mpi", "sweep", "collapse", "--set", f"domain.shape={shape}",
                               "--set", f"domain.M={M}", "--set", "physics.repose_angle=" + ",".join(phis),
-                              "--set", "run.plots=false", "--seeds", seeds, "--output", out],
+                              "--set", f"run.steps={MAX_STEPS}", "--set", "run.plots=false",
+                              "--seeds", seeds, "--output", out],
                       oversubscribe=True)
     t0 = time.perf_counter()
     r = run_job(cmd, timeout=3600)
@@ -45,6 +47,9 @@ def run_sweep(out, M, seeds, phis, ranks):
 
 def per_phi(out):
     rows = [r for r in read_csv(out / "summary.csv") if r["status"] == "done"]
+    resting = sum(float(r["rest.at_rest"]) == 1.0 for r in rows)
+    if resting < len(rows):
+        print(f"note: {len(rows) - resting} of the {len(rows)} runs in {out} did not come to rest")
     by = {}
     for r in rows:
         by.setdefault(r["physics.repose_angle"], []).append(r)
@@ -84,6 +89,7 @@ def main():
     p.add_argument("--large-seeds", default="1-2", help="seeds of the large-M runs")
     p.add_argument("--phi", default="20,30,45", help="repose angles")
     p.add_argument("--ranks", type=int, default=2)
+    p.add_argument("--shape", default="[50,25]", help="[nx, ny] of the collapse (the shipped scene is [100,50])")
     p.add_argument("--table", action="store_true", help="no runs: the table from the CSVs")
     p.add_argument("--out", default=str(RESULTS / "ensemble_trade"))
     a = p.parse_args()
@@ -91,8 +97,8 @@ def main():
     large = a.small * a.members
     if not a.table:
         phis = a.phi.split(",")
-        run_sweep(base / f"m{a.small}", a.small, f"1-{a.members}", phis, a.ranks)
-        run_sweep(base / f"m{large}", large, a.large_seeds, phis, a.ranks)
+        run_sweep(base / f"m{a.small}", a.small, f"1-{a.members}", phis, a.ranks, a.shape)
+        run_sweep(base / f"m{large}", large, a.large_seeds, phis, a.ranks, a.shape)
     print(table(base, a.small, large))
 
 
