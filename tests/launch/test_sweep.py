@@ -228,8 +228,7 @@ def run_scene(scene, comm=None, **kw):
         raise RuntimeError(f"injected on rank {comm.Get_rank()}")
     return real_run_scene(scene, comm=comm, **kw)
 
-if sys.argv[3] == "inject":
-    hgd_mpi.runner.run_scene = run_scene
+hgd_mpi.runner.run_scene = run_scene
 plan = plan_sweep(sys.argv[1], ["physics.repose_angle=20,25,30,35"], None, 2, sys.argv[2], MPI.COMM_WORLD.Get_size())
 run_sweep(plan, MPI.COMM_WORLD, log=lambda line: print(line, flush=True), agree_seconds=3.0)
 """
@@ -239,7 +238,7 @@ def test_an_exception_on_some_ranks_of_a_member_aborts_instead_of_hanging(tmp_pa
     scene = write_scene(tmp_path / "bed.toml", BED)
     script = write_scene(tmp_path / "inject.py", INJECTED)
     out = tmp_path / "sw"
-    r = mpirun(2, ["python", script, scene, out, "inject"], timeout=120)
+    r = mpirun(2, ["python", script, scene, out], timeout=120)
     assert r.returncode != 0 and "MPI_ABORT" in r.stderr + r.stdout, (r.returncode, r.stderr[-3000:])
     marker = {m.name.split("_")[1]: json.loads((m / "member.json").read_text())
               for m in members(out) if (m / "member.json").exists()}
@@ -252,9 +251,4 @@ def test_an_exception_on_some_ranks_of_a_member_aborts_instead_of_hanging(tmp_pa
     assert marker["0002"]["status"] == "failed"
     assert "RuntimeError on rank 1 of the member: injected on rank 1" in marker["0002"]["error"]
     assert "did not arrive within 3 s" in marker["0002"]["error"]
-    # The rerun runs only member 3.
-    r = mpirun(2, ["python", script, scene, out, "plain"], timeout=120)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "1 to run, 3 finished before" in r.stdout
-    statuses = [row["status"] for row in rows(out / "summary.csv")]
-    assert statuses == ["done", "failed", "failed", "done"]
+    # (A rerun skips the recorded members: the resume test above.)
