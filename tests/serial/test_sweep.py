@@ -129,6 +129,21 @@ def test_a_rerun_refuses_another_sweep_and_retries_failed_members(tmp_path):
     assert "1 to run, 1 finished before" in lines[0]
     assert marker.stat().st_mtime_ns == written
     assert json.loads((out / plan.members[1].folder.name / "member.json").read_text())["status"] == "failed"
+    # A member stopped mid-run without checkpoints (no marker, its output
+    # left behind) runs again from the start, over its old output.
+    import h5py
+    import numpy as np
+    first = out / plan.members[0].folder.name
+    with h5py.File(first / "snapshots.h5") as f:
+        before = f["lattice"][:]
+    marker.unlink()
+    lines = []
+    run_sweep(plan, MPI.COMM_SELF, log=lines.append)
+    assert f"hgd-mpi: sweep: {first.name} started (restarting)" in lines
+    assert "replacing the previous run" in (first / "log.txt").read_text()
+    with h5py.File(first / "snapshots.h5") as f:
+        assert np.array_equal(f["lattice"][:], before)
+    assert json.loads(marker.read_text())["status"] == "done"
     other = plan_sweep(BED, ["domain.M=10,12"], output=out)
     from hgd_mpi.outputs import OutputError
     with pytest.raises(OutputError, match="holds a different sweep"):
