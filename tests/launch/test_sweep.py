@@ -239,7 +239,8 @@ def test_an_exception_on_some_ranks_of_a_member_aborts_instead_of_hanging(tmp_pa
     script = write_scene(tmp_path / "inject.py", INJECTED)
     out = tmp_path / "sw"
     r = mpirun(2, ["python", script, scene, out], timeout=120)
-    assert r.returncode != 0 and "MPI_ABORT" in r.stderr + r.stdout, (r.returncode, r.stderr[-3000:])
+    # (Open MPI's own abort message is not always printed: the status and our line are.)
+    assert r.returncode != 0 and "so the job was aborted" in r.stdout, (r.returncode, r.stderr[-3000:])
     marker = {m.name.split("_")[1]: json.loads((m / "member.json").read_text())
               for m in members(out) if (m / "member.json").exists()}
     assert sorted(marker) == ["0000", "0001", "0002"]           # member 3 never started
