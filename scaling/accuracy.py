@@ -43,7 +43,6 @@ mean of the seeds' errors (the error of one run), its wall time the median
 of the seeds' stepping times (set-up and analysis not included).
 """
 import argparse
-import csv
 import math
 import statistics
 import sys
