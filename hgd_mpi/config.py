@@ -237,7 +237,7 @@ def _check_table(where, table, keys):
     out = {}
     for key, rule in keys.items():
         if key in table:
-            if rule.kind == "layers":
+            if rule.kind in ("layers", "grains"):      # checked by their section
                 out[key] = table[key]
             else:
                 out[key] = _check_value(where, key, rule, table[key])

@@ -34,6 +34,7 @@ STREAM_CRUSH = 7       # crushing decisions and fragment sizes
 STREAM_LAYERS = 8      # the pair parity each block of four k-layers takes in a step
 STREAM_STEP_ORDER = 9  # the order of a step's two parity sub-steps (sideways moves)
 STREAM_OUTLET = 10     # which grains an outlet with an opening below 1 removes
+STREAM_INLET = 11      # an inlet's feed: each grain's size and the cell it enters
 
 
 @numba.njit(inline="always", cache=True)

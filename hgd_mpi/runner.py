@@ -23,6 +23,7 @@ from .io.checkpoint import CheckpointError, choose_checkpoint, new_run_id, read_
 from .io.collective import abandon
 from .io.snapshots import resumable, truncate as truncate_snapshots
 from .memory import NotEnoughMemory, check_job
+from .mechanisms.inlet import InletOverflow
 from .outputs import OutputError, OutputLock, check_paths, on_root, refuse_overwrite
 from .schedule import OutputSchedule
 from .simulation import ProbabilityError, Simulation
@@ -196,6 +197,11 @@ def _run(scene, folder, ckpt_folder, comm, log, restart, stop_after, overwrite):
                         break
             if stopped is None and (ckpt["every_steps"] or ckpt["every_seconds"]):
                 checkpoint()            # the end state, so the run can be extended
+    except InletOverflow as exc:
+        # Every rank, at the same step boundary: keep the state, say when.
+        path = checkpoint()
+        writer.close()
+        raise InletOverflow(f"{exc}; checkpoint written to {path}") from None
     except AGREED_ERRORS:
         writer.close()                  # every rank is here: the close is safe
         raise
@@ -304,6 +310,10 @@ def _plots_and_report(run, h5_path, folder, comm, log, rest=None):
             outflow_png = plot_outflow(h5_path, folder / "plots")      # with outlets only
             if outflow_png is not None:
                 written.append(outflow_png)
+            from .outflow import plot_inflow
+            inflow_png = plot_inflow(h5_path, folder / "plots")        # with inlets only
+            if inflow_png is not None:
+                written.append(inflow_png)
             if rest is not None and rest["surface"] is not None:
                 from .plots import plot_deposit
                 written.append(plot_deposit(rest["nu"], rest["surface"], rest["step"], rest["at_rest"],

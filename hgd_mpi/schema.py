@@ -12,7 +12,8 @@ class SceneError(ValueError):
 @dataclass(frozen=True)
 class Key:
     kind: str              # "int", "float", "bool", "str", "choice", "range", "list", "points",
-                           # "names" (a list of strings out of choices)
+                           # "names" (a list of strings out of choices), "grains" (a table
+                           # of [grains] keys, checked by the section that has it)
     default: object
     unit: str
     doc: str
@@ -32,6 +33,8 @@ class Key:
             return "a list of " + ", ".join(f'"{c}"' for c in self.choices)
         if self.kind == "bool":
             return "true, false"
+        if self.kind == "grains":
+            return "a table of [grains] keys"
         if self.kind == "str":
             return "any path"
         if self.kind == "list" and self.choices:        # a list of words
@@ -53,7 +56,7 @@ class Key:
 # Sections written as arrays of tables ([[mask]], [[outlet]]): each table is
 # checked key by key against the section's keys; a single [section] table
 # is one entry.  The checked scene holds a list of tables for them.
-TABLE_ARRAYS = ("mask", "outlet")
+TABLE_ARRAYS = ("mask", "outlet", "inlet")
 
 
 def _lengths(allowed):

@@ -17,6 +17,7 @@ Layout (t = snapshot index, z/y/x spatial, m microstructural):
                                              /outflow (grains removed by outlets),
                                              /broken (grains broken by crushing)
     /outlets/... per-outlet outflow by size class, with any outlet (mechanisms/outlet.py)
+    /inlets/...  per-inlet inflow by size class, with any inlet (mechanisms/inlet.py)
     [output] fields (hgd_mpi/fields.py), averaged over the steps since the
     previous snapshot:
     /velocity    float32 (T, nz, ny, nx, 3)  mean grain velocity (u, v, w) [m/s]
@@ -249,7 +250,7 @@ def truncate(path, n):
         for name, item in f.items():
             if isinstance(item, h5py.Dataset) and name not in ("lattice", "lattice_index"):
                 item.resize(n, axis=0)
-        for group in ("outlets",):          # mechanisms' own datasets (Mechanism.snapshot_group)
+        for group in ("outlets", "inlets"):     # mechanisms' own datasets (Mechanism.snapshot_group)
             for dset in f.get(group, {}).values():
                 dset.resize(n, axis=0)
         if "lattice_index" in f:

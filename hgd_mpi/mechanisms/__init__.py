@@ -11,6 +11,7 @@ from contextlib import contextmanager
 
 from .base import BOTH, Mechanism, SubStep
 from .crushing import Crushing
+from .inlet import Inlet
 from .mixing import Mixing
 from .outlet import Outlet
 from .segregation import Segregation
@@ -18,7 +19,7 @@ from .stress import Stress
 from .void_migration import VoidMigration
 
 # Stress before crushing: crushing may read the stress field as it sets up.
-REGISTERED = [VoidMigration, Segregation, Mixing, Stress, Crushing, Outlet]
+REGISTERED = [VoidMigration, Segregation, Mixing, Stress, Crushing, Outlet, Inlet]
 
 
 def registered():
@@ -45,4 +46,4 @@ def registered_temporarily(cls):
 
 
 __all__ = ["BOTH", "Mechanism", "SubStep", "registered", "by_name", "registered_temporarily",
-           "VoidMigration", "Segregation", "Mixing", "Stress", "Crushing", "Outlet"]
+           "VoidMigration", "Segregation", "Mixing", "Stress", "Crushing", "Outlet", "Inlet"]

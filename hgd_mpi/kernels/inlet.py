@@ -1,0 +1,169 @@
+"""Inlets: the feed's sizes, where each grain goes, and putting it there
+(mechanisms/inlet.py).
+
+Every draw is a pure function of the seed and of global names: the inlet
+o, the grain's serial number n (0, 1, 2, ... in the order the inlet makes
+its grains) and, for where it goes, the step.  Counter words of
+philox4x32 (STREAM_INLET in the top byte of word 3):
+
+    size      (n mod 2**32, n >> 32 | attempt << 16, 0,    STREAM_INLET << 24 | o)
+    position  (n mod 2**32, n >> 32,                 step, STREAM_INLET << 24 | 1 << 16 | o)
+
+so every rank, on any grid, computes the same sizes and the same target
+cells, and a grain that waits (its cell was full) is drawn again the next
+step with new words.
+"""
+import math
+
+import numba
+import numpy as np
+
+from ..rng import STREAM_INLET, philox4x32, uniform01
+from ..sizes import CODE_ZERO, CODES_PER_OCTAVE
+
+_MASK32 = np.uint64(0xFFFFFFFF)
+POSITION = 1 << 16          # word 3 of a position draw (a size draw has 0 there)
+
+# Placement modes (mechanisms/inlet.py MODES, in this order).
+REGION, CHARGE, POUR = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def _size_code(s):
+    """The nearest size code of a size [m] (sizes.encode, clipped)."""
+    c = np.rint(np.log2(s) * CODES_PER_OCTAVE) + CODE_ZERO
+    return np.uint16(min(max(c, 1.0), 65535.0))
+
+
+@numba.njit(cache=True)
+def _feed_size(serial, o, key0, key1, dist, p):
+    """The size code of grain `serial` of inlet o, from the distribution
+    (dist, p) of initial.distribution_params: inverse CDFs of one uniform,
+    a truncated lognormal by rejection (each attempt its own counter)."""
+    c0 = serial & _MASK32
+    hi = serial >> np.uint64(32)
+    c3 = np.uint64((STREAM_INLET << 24) | o)
+    w = philox4x32(c0, hi, 0, c3, key0, key1)
+    u = uniform01(w[0])
+    if dist == 0:
+        return np.uint16(p[0])
+    if dist == 1:
+        return np.uint16(p[1]) if u < p[0] else np.uint16(p[2])
+    s_min, s_max = p[0], p[1]
+    if dist == 2:
+        return _size_code(s_min + u * (s_max - s_min))
+    if dist == 3:
+        a = p[2]
+        if abs(a - 1.0) < 1e-12:
+            return _size_code(s_min * (s_max / s_min) ** u)
+        b = 1.0 - a
+        lo, hi_b = s_min ** b, s_max ** b
+        return _size_code((lo + u * (hi_b - lo)) ** (1.0 / b))
+    median, sigma = p[2], p[3]
+    for attempt in range(64):
+        if attempt:
+            w = philox4x32(c0, hi | np.uint64(attempt << 16), 0, c3, key0, key1)
+        z = math.sqrt(-2.0 * math.log(uniform01(w[1]))) * math.cos(2.0 * math.pi * uniform01(w[2]))
+        s = median * math.exp(sigma * z)
+        if s_min <= s <= s_max:
+            return _size_code(s)
+    return _size_code(median)
+
+
+@numba.njit(cache=True)
+def feed_codes(first, n, o, key0, key1, dist, p, out):
+    """out[:n] = the size codes of grains first .. first + n - 1 of inlet o."""
+    for i in range(n):
+        out[i] = _feed_size(np.uint64(first + i), o, key0, key1, dist, p)
+
+
+@numba.njit(cache=True)
+def place(cells, counts, grains, mode, targets, cumulative, rows, owned, offset, local_shape,
+          key0, key1, step, placed):
+    """Put grains (rows (serial, code, inlet), in order) into the lattice.
+
+    For grain i of inlet o = grains[i, 2] the position words choose:
+      REGION  a cell (gy, gx) = targets[o][j], j uniform over the inlet's
+              open cells (targets[o, :n_o], n_o = rows[o, 0]);
+      POUR    a column gx = targets[o, j, 1], j uniform over its columns,
+              and its row targets[o, j, 0] (the top open cell);
+      CHARGE  a column j by inverting cumulative[o] (a Gaussian's weights
+              per column), its row rows[o, 1 + j] (the cell on the free
+              surface this step, < 0 when the column has no room);
+    and a layer k0 uniform over the M layers: the grain goes into layer k0
+    if it is void, else the first void layer after k0 (cyclically).  Only
+    cells this rank owns are written; placed[i] = 1 for a grain put in
+    here.  A grain whose cell is full stays out (it waits)."""
+    M = cells.shape[3]
+    z = owned[0, 0]
+    for i in range(grains.shape[0]):
+        serial = grains[i, 0]
+        o = np.int64(grains[i, 2])
+        w = philox4x32(serial & _MASK32, serial >> np.uint64(32), step,
+                       np.uint64((STREAM_INLET << 24) | POSITION | o), key0, key1)
+        n_o = rows[o, 0]
+        if mode[o] == CHARGE:
+            u = uniform01(w[0])
+            j = np.searchsorted(cumulative[o, :n_o], u)
+            if j >= n_o:
+                j = n_o - 1
+            gy = rows[o, 1 + j]
+            gx = targets[o, j, 1]
+        else:
+            j = np.int64((w[0] * np.uint64(n_o)) >> np.uint64(32))
+            gy = targets[o, j, 0]
+            gx = targets[o, j, 1]
+        if gy < 0:
+            continue
+        ly = gy - offset[1]
+        lx = gx - offset[2]
+        if lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]:
+            continue
+        ly += owned[1, 0]
+        lx += owned[2, 0]
+        if counts[z, ly, lx] >= M:
+            continue
+        col = cells[z, ly, lx]
+        k0 = np.int64((w[1] * np.uint64(M)) >> np.uint64(32))
+        for d in range(M):
+            k = k0 + d
+            if k >= M:
+                k -= M
+            if col[k] == 0:
+                col[k] = np.uint16(grains[i, 1])
+                counts[z, ly, lx] += 1
+                placed[i] = 1
+                break
+
+
+BLOCKED_ROW = 2**40      # larger than any row, so it wins the MAX: "no room"
+
+
+@numba.njit(cache=True)
+def surface_rows(counts, M, wall, columns, y_lo, y_hi, owned, offset, local_shape, out):
+    """The cell a charge puts a grain into, for each listed global column
+    (this rank's part of it; an allreduce MAX over the ranks gives the
+    answer).  Scanning the column from row y_hi - 1 down to y_lo (the
+    inlet's rows), the first cell that is masked or holds a grain is the
+    surface: the grain goes into it when it is open and not full, else into
+    the cell above (a void, as the scan came down through it).  out[c] =
+    that row; BLOCKED (a full or masked top, no room inside the rows) when
+    it lies at y_hi or above; -1 where this rank saw nothing (the grain then
+    goes to the lowest open row, which the caller knows)."""
+    z = owned[0, 0]
+    for c in range(columns.shape[0]):
+        out[c] = -1
+        lx = columns[c] - offset[2]
+        if lx < 0 or lx >= local_shape[2]:
+            continue
+        top = min(y_hi, offset[1] + local_shape[1]) - 1
+        bottom = max(y_lo, offset[1])
+        for gy in range(top, bottom - 1, -1):
+            ly = gy - offset[1] + owned[1, 0]
+            px = lx + owned[2, 0]
+            masked = wall.shape[0] > 0 and wall[z, ly, px]
+            n = counts[z, ly, px]
+            if masked or n > 0:
+                row = gy if (not masked and n < M) else gy + 1
+                out[c] = row if row < y_hi else BLOCKED_ROW
+                break
