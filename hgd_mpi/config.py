@@ -111,7 +111,7 @@ CORE_SCHEMA = {
                       "scenes, the hopper, the janssen silo; silo: the discharge rate of a 2-D silo and its "
                       "velocity profiles against the kinematic model; plots and report.json)",
                       choices=("none", "mixing", "segregation", "comminution", "profiles", "hopper", "janssen",
-                               "silo")),
+                               "silo", "silo_filling")),
     },
     "checkpoint": {
         "every_steps": Key("int", 0, "steps", "write a checkpoint every this many steps (0: never)",

@@ -20,6 +20,9 @@ HDF5 file after the run.
                  quarters of the deep period against 5 %, the flowing zone,
                  the time-mean velocity against the kinematic model (B
                  next to alpha s_bar), the heaps left in the corners
+    silo_filling a silo filled by a pour, then discharged: heap angle per
+                 flank, segregation along the heap surface, outflow grading
+                 against time, the grain balance (hgd_mpi/filling.py)
 """
 import json
 import math
@@ -981,3 +984,11 @@ def _plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir):
 
 
 REPORTS.update(silo=silo_report)
+
+
+def _silo_filling(h5_path, out_dir):
+    from .filling import silo_filling_report        # its own module: inlets (mechanisms/inlet.py)
+    return silo_filling_report(h5_path, out_dir)
+
+
+REPORTS["silo_filling"] = _silo_filling
