@@ -140,13 +140,14 @@ BLOCKED_ROW = 2**40      # larger than any row, so it wins the MAX: "no room"
 
 
 @numba.njit(cache=True)
-def surface_rows(counts, M, wall, columns, y_lo, y_hi, owned, offset, local_shape, out):
+def surface_rows(counts, cap, wall, columns, y_lo, y_hi, owned, offset, local_shape, out):
     """The cell a charge puts a grain into, for each listed global column
     (this rank's part of it; an allreduce MAX over the ranks gives the
     answer).  Scanning the column from row y_hi - 1 down to y_lo (the
     inlet's rows), the first cell that is masked or holds a grain is the
-    surface: the grain goes into it when it is open and not full, else into
-    the cell above (a void, as the scan came down through it).  out[c] =
+    surface: the grain goes into it when it is open and holds fewer than
+    `cap` grains (ceil(nu_cs M): a charge builds its layer at the critical
+    packing), else into the cell above (a void, as the scan came down through it).  out[c] =
     that row; BLOCKED (a full or masked top, no room inside the rows) when
     it lies at y_hi or above; -1 where this rank saw nothing (the grain then
     goes to the lowest open row, which the caller knows)."""
@@ -164,6 +165,6 @@ def surface_rows(counts, M, wall, columns, y_lo, y_hi, owned, offset, local_shap
             masked = wall.shape[0] > 0 and wall[z, ly, px]
             n = counts[z, ly, px]
             if masked or n > 0:
-                row = gy if (not masked and n < M) else gy + 1
+                row = gy if (not masked and n < cap) else gy + 1
                 out[c] = row if row < y_hi else BLOCKED_ROW
                 break

@@ -115,6 +115,10 @@ def _mobile_share(n_rec, n_donor, cap, M):
     exceeds 1 (nu_cs = 1: every void is mobile).  Counts at the start of
     the sub-step, so no pair's factor depends on the order of the pairs."""
     room = cap - n_rec
+    if room <= 0:
+        # At or above the cap (an inlet, a refill or the initial fill can put
+        # it there): no mobile void; a full receiver would divide by zero.
+        return 0.0
     movable = (M - n_rec) * n_donor
     if room * M >= movable:
         return 1.0

@@ -13,8 +13,9 @@ outlet's) and a placement mode:
     charge  a Gaussian spread over the free surface: a column drawn with the
             weight of a normal law (centre, width: fractions of the width)
             over the box's columns, the grain lands on that column's free
-            surface inside y (the highest cell holding a grain, or the void
-            above it when that cell is full or masked).
+            surface inside y (the highest cell holding a grain while it holds
+            fewer than the cap ceil(nu_cs M), else the void above it; the
+            cell above a masked one).
 
 Inside the chosen cell the grain takes a layer k drawn uniformly, or the
 first void layer after it.  A grain whose cell is full waits and is drawn
@@ -193,9 +194,11 @@ class Inlet(Mechanism):
                 inlet["grains"] = _check_grains(f"{where} grains", inlet["grains"])
             (y0, y1), (x0, x1) = inlet_cells(scene, inlet)
             if x0 >= x1 or y0 >= y1:
+                nx = scene.shape[2]
+                c = min(nx - 1, max(0, round(0.5 * (inlet["x"][0] + inlet["x"][1]) * nx - 0.5)))
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']} contains no cell centre "
                                  f"(a point pour needs an x range holding one cell centre, e.g. "
-                                 f"[{(x0 + 0.1) / scene.shape[2]:.4g}, {(x0 + 0.9) / scene.shape[2]:.4g}])")
+                                 f"[{(c + 0.1) / nx:.4g}, {(c + 0.9) / nx:.4g}] for column {c})")
             if not _open_rows(scene, np.arange(y0, y1), np.arange(x0, x1)).any():
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']}: every cell of the inlet is "
                                  f"masked ([[mask]]), so no grain can enter")
@@ -248,6 +251,8 @@ class Inlet(Mechanism):
                 c = np.cumsum(weights)
                 self.cumulative[o, :c.size] = c / c[-1]
         self.capacity = self.rows[:, 0] * sc.M
+        from .void_migration import smallest_count_at_or_above
+        self.cap = smallest_count_at_or_above(sc.data["physics"]["nu_cs"], sc.M)     # a charge's packing
         self.charges = [o for o in range(n_in) if self.mode[o] == CHARGE]
         self.y_range = [inlet_cells(sc, inlet)[0] for inlet in self.inlets]
         self.wall = sim.wall if sim.wall is not None else NO_WALL
@@ -298,7 +303,7 @@ class Inlet(Mechanism):
             n = int(self.rows[o, 0])
             out = np.empty(n, dtype=np.int64)
             y0, y1 = self.y_range[o]
-            surface_rows(sim.counts, np.int32(sim.M), self.wall, np.ascontiguousarray(self.targets[o, :n, 1]),
+            surface_rows(sim.counts, np.int32(self.cap), self.wall, np.ascontiguousarray(self.targets[o, :n, 1]),
                          y0, y1, sim.owned, sim.offset, self.local_shape, out)
             found.append(out)
         found = np.concatenate(found)
