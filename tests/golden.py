@@ -36,6 +36,8 @@ SHRINK = {
     "silo": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]}, "run": {"steps": 300}},
     "silo_reference": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]},
                        "run": {"steps": 300}},
+    # (the pour runs the whole time: its point stays in the middle of 15 columns)
+    "silo_filling": {"domain": {"shape": [15, 50], "M": 10}, "run": {"steps": 300}},
 }
 
 # Mechanism combinations the shipped scenes do not cover.
@@ -92,6 +94,19 @@ COMBINATIONS = {
         "stress": {"model": "propagation", "closure": "passive", "wall_friction": 0.3, "every": 2},
         "crushing": {"stress": "field", "sigma_ref": 150.0, "strain_hazard": 0.2, "min_size": 2e-4},
         "run": {"steps": 200, "seed": 15},
+    },
+    "inlets_three_modes": {            # region over a full bed, a charge on a masked shelf, a pour
+        "domain": {"shape": [16, 14], "M": 12},
+        "grains": {"distribution": "bidisperse", "sizes": [1e-3, 2e-3], "fractions": [0.5, 0.5]},
+        "initial": {"kind": "column", "x": [0.0, 1.0], "y": [0.0, 0.25], "nu": 1.0},
+        "mask": [{"kind": "box", "x": [0.55, 0.75], "y": [0.5, 0.6]}],
+        "inlet": [{"mode": "region", "x": [0.0, 0.5], "y": [0.1, 0.5], "mass_rate": 0.2,
+                   "grains": {"distribution": "uniform", "s_min": 8e-4, "s_max": 3e-3}},
+                  {"mode": "charge", "x": [0.3, 1.0], "centre": 0.65, "width": 0.1, "mass_rate": 0.1,
+                   "schedule": [0.0, 0.1], "states": ["open", "closed"]},
+                  {"mode": "pour", "x": [0.05, 0.3], "mass_rate": 0.03}],
+        "outlet": {"x": [0.8, 1.0], "y": [0.0, 0.1], "refill": True},
+        "run": {"steps": 250, "seed": 17},
     },
     "grain_rules_1d": {
         "domain": {"shape": [24], "M": 50},

@@ -78,7 +78,7 @@ def feed_codes(first, n, o, key0, key1, dist, p, out):
 
 
 @numba.njit(cache=True)
-def place(cells, counts, grains, mode, targets, cumulative, rows, owned, offset, local_shape,
+def place(cells, counts, grains, mode, limit, targets, cumulative, rows, owned, offset, local_shape,
           key0, key1, step, placed):
     """Put grains (rows (serial, code, inlet), in order) into the lattice.
 
@@ -93,7 +93,8 @@ def place(cells, counts, grains, mode, targets, cumulative, rows, owned, offset,
     and a layer k0 uniform over the M layers: the grain goes into layer k0
     if it is void, else the first void layer after k0 (cyclically).  Only
     cells this rank owns are written; placed[i] = 1 for a grain put in
-    here.  A grain whose cell is full stays out (it waits)."""
+    here.  A grain whose cell holds limit[o] grains (M; a charge: the cap)
+    stays out: it waits, and is drawn again next step."""
     M = cells.shape[3]
     z = owned[0, 0]
     for i in range(grains.shape[0]):
@@ -121,7 +122,7 @@ def place(cells, counts, grains, mode, targets, cumulative, rows, owned, offset,
             continue
         ly += owned[1, 0]
         lx += owned[2, 0]
-        if counts[z, ly, lx] >= M:
+        if counts[z, ly, lx] >= limit[o]:
             continue
         col = cells[z, ly, lx]
         k0 = np.int64((w[1] * np.uint64(M)) >> np.uint64(32))

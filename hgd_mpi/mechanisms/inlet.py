@@ -253,6 +253,7 @@ class Inlet(Mechanism):
         self.capacity = self.rows[:, 0] * sc.M
         from .void_migration import smallest_count_at_or_above
         self.cap = smallest_count_at_or_above(sc.data["physics"]["nu_cs"], sc.M)     # a charge's packing
+        self.limit = np.where(self.mode == CHARGE, self.cap, sc.M).astype(np.int64)
         self.charges = [o for o in range(n_in) if self.mode[o] == CHARGE]
         self.y_range = [inlet_cells(sc, inlet)[0] for inlet in self.inlets]
         self.wall = sim.wall if sim.wall is not None else NO_WALL
@@ -327,7 +328,7 @@ class Inlet(Mechanism):
         self._charge_rows(grains)
         placed = np.zeros(grains.shape[0], dtype=np.int32)
         cells, counts = sim.block[:2]
-        place(cells, counts, grains, self.mode, self.targets, self.cumulative, self.rows, sim.owned, sim.offset,
+        place(cells, counts, grains, self.mode, self.limit, self.targets, self.cumulative, self.rows, sim.owned, sim.offset,
               self.local_shape, sim.key[0], sim.key[1], np.uint64(step), placed)
         here = int(placed.sum())
         sim.decomp.comm.Allreduce(MPI.IN_PLACE, placed, op=MPI.MAX)
