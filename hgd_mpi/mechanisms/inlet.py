@@ -127,19 +127,21 @@ def _normal_cdf(x):
 
 def targets_of(scene, inlet):
     """(targets (n, 2) int64 of (row, column), weights (n,) or None): the
-    open cells of a region, or per column of pour and charge the top
-    (pour) or lowest (charge) open row inside y; charge adds the normal
-    law's weight of each column."""
+    open cells of a region; per column with an open cell inside y its top
+    open row (pour); per column whose top cell inside y is open its lowest
+    open row and the normal law's weight (charge)."""
     (y0, y1), (x0, x1) = inlet_cells(scene, inlet)
     rows, cols = np.arange(y0, y1), np.arange(x0, x1)
     opened = _open_rows(scene, rows, cols)
     if inlet["mode"] == "region":
         iy, ix = np.nonzero(opened)
         return np.stack([rows[iy], cols[ix]], axis=1).astype(np.int64), None
-    has = opened.any(axis=0)
     if inlet["mode"] == "pour":
+        has = opened.any(axis=0)
         top = rows[::-1][np.argmax(opened[::-1], axis=0)]
         return np.stack([top[has], cols[has]], axis=1).astype(np.int64), None
+    # A charge falls from above: only columns whose top cell inside y is open.
+    has = opened[-1]
     lowest = rows[np.argmax(opened, axis=0)]
     nx = scene.shape[2]
     centre = inlet["centre"] if inlet["centre"] is not None else 0.5 * (inlet["x"][0] + inlet["x"][1])
@@ -199,9 +201,13 @@ class Inlet(Mechanism):
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']} contains no cell centre "
                                  f"(a point pour needs an x range holding one cell centre, e.g. "
                                  f"[{(c + 0.1) / nx:.4g}, {(c + 0.9) / nx:.4g}] for column {c})")
-            if not _open_rows(scene, np.arange(y0, y1), np.arange(x0, x1)).any():
+            opened = _open_rows(scene, np.arange(y0, y1), np.arange(x0, x1))
+            if not opened.any():
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']}: every cell of the inlet is "
                                  f"masked ([[mask]]), so no grain can enter")
+            if inlet["mode"] == "charge" and not opened[-1].any():
+                raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']}: the top cell of every column "
+                                 f"is masked ([[mask]]), so a charge from above reaches no surface")
             if len(inlet["schedule"]) != len(inlet["states"]):
                 raise SceneError(f"{where} schedule = {inlet['schedule']} and states = {inlet['states']} must "
                                  f"have the same length (one state per time)")
@@ -250,10 +256,10 @@ class Inlet(Mechanism):
             if weights is not None:
                 c = np.cumsum(weights)
                 self.cumulative[o, :c.size] = c / c[-1]
-        self.capacity = self.rows[:, 0] * sc.M
         from .void_migration import smallest_count_at_or_above
         self.cap = smallest_count_at_or_above(sc.data["physics"]["nu_cs"], sc.M)     # a charge's packing
         self.limit = np.where(self.mode == CHARGE, self.cap, sc.M).astype(np.int64)
+        self.capacity = self.rows[:, 0] * self.limit
         self.charges = [o for o in range(n_in) if self.mode[o] == CHARGE]
         self.y_range = [inlet_cells(sc, inlet)[0] for inlet in self.inlets]
         self.wall = sim.wall if sim.wall is not None else NO_WALL
@@ -346,7 +352,7 @@ class Inlet(Mechanism):
             self.overflow = (
                 f"{_where(self.scene, int(o))} overflowed in step {step} (t = {(step + 1) * dt:.6g} s): "
                 f"{int(waiting[o])} grains wait to enter, more than its {int(self.rows[o, 0])} target "
-                f"cell(s) hold ({int(self.capacity[o])} at M = {self.scene.M}), which are full; it feeds "
+                f"cell(s) hold ({int(self.capacity[o])}, {int(self.limit[o])} each), which are full; it feeds "
                 f"{self.per_second[o] * dt:.4g} grains per step (mass_rate = {inlet['mass_rate']:g} kg/s); "
                 f"lower mass_rate or close the inlet earlier (schedule)")
             break

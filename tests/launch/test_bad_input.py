@@ -65,6 +65,9 @@ OUTLET = "[[outlet]]\nx = [0.4, 0.6]\ny = [0.0, 0.2]\n"
 MASK_CASES = {
     "mask covers the outlet": (GOOD + OUTLET + "[[mask]]\nkind = \"box\"\nx = [0.3, 0.7]\ny = [0.0, 0.3]\n",
                                ["[[outlet]] table 1", "every cell of the outlet is masked"]),
+    "mask covers the inlet": (GOOD + "[[inlet]]\nmode = \"region\"\nx = [0.4, 0.6]\ny = [0.0, 0.2]\nmass_rate = 0.1\n"
+                              "[[mask]]\nkind = \"box\"\nx = [0.3, 0.7]\ny = [0.0, 0.3]\n",
+                              ["[[inlet]] table 1", "every cell of the inlet is masked"]),
     "mask covers every cell": (GOOD + "[[mask]]\nkind = \"box\"\nx = [0.0, 1.0]\ny = [0.0, 1.0]\n",
                                ["[[mask]]", "cover every cell"]),
     "polygon intersects itself": (GOOD + "[[mask]]\nkind = \"polygon\"\n"
