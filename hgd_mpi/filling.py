@@ -5,8 +5,10 @@ file after the run.
 
     heap angle     while the pour runs, deposit.surface_fit on each flank:
                    the columns left of the pour column and those right of
-                   it, each against repose_angle; the figure is the median
-                   over the second half of the filling
+                   it (the pour column, which holds the falling stream, in
+                   neither), each against repose_angle; the figure is the
+                   median over the second half of the filling, and the
+                   angles at the last snapshot before the outlet opens
     segregation    at the last snapshot before the outlet opens: the mean
                    size and the fraction of fines of the TOP_CELLS top cells
                    of every column (from its free surface down) against the
@@ -108,15 +110,15 @@ def silo_filling_report(h5_path, out_dir):
     filling = [t for t in range(1, n) if times[t] <= t_stop]
     angles = np.full((len(filling), 2), np.nan)
     for i, t in enumerate(filling):
-        left = surface_fit(nu[t][:, :cx + 1], nu_cs, dx)
-        right = surface_fit(nu[t][:, cx:], nu_cs, dx)
+        left = surface_fit(nu[t][:, :cx], nu_cs, dx)
+        right = surface_fit(nu[t][:, cx + 1:], nu_cs, dx)
         angles[i] = left["angle"], right["angle"]
     late = angles[len(filling) // 2:]
     for side, name in enumerate(("left", "right")):
         good = late[:, side][np.isfinite(late[:, side])]
         result[f"heap_angle_{name}_deg"] = float(np.median(good)) if good.size else math.nan
     result["heap_angle_snapshots"] = int(np.isfinite(late).all(axis=1).sum())
-    final_fits = [surface_fit(nu[pre][:, :cx + 1], nu_cs, dx), surface_fit(nu[pre][:, cx:], nu_cs, dx)]
+    final_fits = [surface_fit(nu[pre][:, :cx], nu_cs, dx), surface_fit(nu[pre][:, cx + 1:], nu_cs, dx)]
     result["heap_angle_before_discharge_deg"] = [float(fit["angle"]) for fit in final_fits]
 
     # Segregation along the surface before the discharge.
@@ -195,7 +197,7 @@ def silo_filling_report(h5_path, out_dir):
         img = bx.imshow(fine_map, origin="lower", cmap="coolwarm_r", vmin=0, vmax=1, interpolation="nearest",
                         extent=(0, nx, 0, ny))
         fig.colorbar(img, ax=bx, label="fraction of fines in the cell")
-        h = np.asarray(final_fits[0]["heights"] + final_fits[1]["heights"][1:]) / dx
+        h = np.asarray(final_fits[0]["heights"] + [math.nan] + final_fits[1]["heights"]) / dx
         bx.plot(np.arange(h.size) + 0.5, h, "k.", ms=3, label="surface (ν = ν_cs/2)")
         bx.axvline(pour + 0.5, color="k", ls=":", label="pour column")
         bx.set_xlabel("x [cells]")

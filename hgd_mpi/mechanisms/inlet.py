@@ -49,8 +49,8 @@ Written to the snapshot file's /inlets group:
     (n_inlets, 2): the boxes, mode (the modes, comma-separated).
 
 Overflow: an inlet whose waiting grains exceed what its target cells hold
-(M per cell: the box's open cells for region, one cell per column for pour
-and charge) cannot deliver its rate; the run says when, writes a
+(the box's open cells for region, one cell per column for pour and charge;
+M grains a cell, the cap for charge) cannot deliver its rate; the run says when, writes a
 checkpoint and stops (InletOverflow, a user error: exit status 2).
 """
 import bisect
