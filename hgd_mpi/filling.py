@@ -107,13 +107,15 @@ def silo_filling_report(h5_path, out_dir):
     result = {"report": "silo_filling", "repose_angle_deg": phi, "pour_column": cx,
               "pour_stops_s": t_stop, "outlet_opens_s": t_open, "fines_below_m": split}
     # Heap angle per flank while the pour runs (and while the heap is a heap).
-    filling = [t for t in range(1, n) if times[t] <= t_stop]
+    # Every snapshot before the outlet opens: the pour, then the settling.
+    filling = [t for t in range(1, n) if times[t] < t_open]
+    pouring = [i for i, t in enumerate(filling) if times[t] <= t_stop]
     angles = np.full((len(filling), 2), np.nan)
     for i, t in enumerate(filling):
         left = surface_fit(nu[t][:, :cx], nu_cs, dx)
         right = surface_fit(nu[t][:, cx + 1:], nu_cs, dx)
         angles[i] = left["angle"], right["angle"]
-    late = angles[len(filling) // 2:]
+    late = angles[pouring][len(pouring) // 2:]
     for side, name in enumerate(("left", "right")):
         good = late[:, side][np.isfinite(late[:, side])]
         result[f"heap_angle_{name}_deg"] = float(np.median(good)) if good.size else math.nan
@@ -163,8 +165,10 @@ def silo_filling_report(h5_path, out_dir):
     result["feed_fines_delivered"] = float(delivered[fine_in].sum() / max(1, delivered.sum()))
 
     print(f"silo_filling report: pour at column {cx} until t = {t_stop:g} s, outlet open from t = {t_open:g} s")
-    print(f"  heap angle while filling (median of the second half): left {result['heap_angle_left_deg']:.1f}, "
-          f"right {result['heap_angle_right_deg']:.1f} deg (repose_angle {phi:g} deg)")
+    print(f"  heap angle while pouring (median of the second half): left {result['heap_angle_left_deg']:.1f}, "
+          f"right {result['heap_angle_right_deg']:.1f} deg; before the discharge "
+          f"{result['heap_angle_before_discharge_deg'][0]:.1f} and {result['heap_angle_before_discharge_deg'][1]:.1f} "
+          f"deg (repose_angle {phi:g} deg)")
     if lattice is not None:
         print(f"  surface before discharge (t = {result['surface_snapshot_time_s']:.4g} s): fines "
               f"{result['surface_fines_near_pour']:.3f} within {NEAR_CELLS} cells of the pour, "
@@ -185,9 +189,11 @@ def silo_filling_report(h5_path, out_dir):
     ax.plot(ft, angles[:, 0], "o-", ms=3, label="left flank")
     ax.plot(ft, angles[:, 1], "s-", ms=3, label="right flank")
     ax.axhline(phi, color="k", ls="--", label=f"repose_angle φ = {phi:g}°")
+    if math.isfinite(t_stop):
+        ax.axvline(t_stop, color="0.5", ls=":", label="the pour stops")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("heap angle [deg]")
-    ax.set_title("heap angle while pouring (line fit of each flank)")
+    ax.set_title("heap angle while pouring and settling (line fit of each flank)")
     ax.set_ylim(0, max(60.0, phi + 15))
     ax.legend(fontsize="small")
     if lattice is not None:

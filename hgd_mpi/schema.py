@@ -53,7 +53,7 @@ class Key:
         return text
 
 
-# Sections written as arrays of tables ([[mask]], [[outlet]]): each table is
+# Sections written as arrays of tables ([[mask]], [[outlet]], [[inlet]]): each table is
 # checked key by key against the section's keys; a single [section] table
 # is one entry.  The checked scene holds a list of tables for them.
 TABLE_ARRAYS = ("mask", "outlet", "inlet")
