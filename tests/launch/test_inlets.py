@@ -99,10 +99,11 @@ def runs(tmp_path_factory):
     3 ranks restart from that checkpoint to the end, in the same folder."""
     tmp = tmp_path_factory.mktemp("inlets")
     done = {}
-    for name, ranks, extra in (("n1", 1, ()), ("g2x2", 4, ("--grid", "2x2"))):
+    for name, ranks, extra in (("n1", 1, ("--set", "run.plots=true")), ("g2x2", 4, ("--grid", "2x2"))):
         r, out = run(tmp, name, ranks, *extra)
         assert r.returncode == 0, r.stderr[-3000:]
         done[name] = read(out)
+    done["plots"] = sorted(p.name for p in (tmp / "n1" / "plots").glob("*.png"))
     r, out = run(tmp, "n2_then_n3", 2, "--stop-after", "150")
     assert r.returncode == 3, r.stderr[-3000:]
     done["n2"] = read(out)
@@ -139,6 +140,7 @@ def test_the_grain_balance_is_exact_at_every_snapshot(runs):
     # The lattice holds what the counters say, and the outflow counter agrees.
     assert np.array_equal((d["lattice"] != 0).sum(axis=(1, 2, 3, 4)), d["grains"])
     assert np.array_equal(d["outflow"], outflow)
+    assert "inflow.png" in runs["plots"] and "outflow.png" in runs["plots"]
     # The charge inlet is closed from 0.15 s to 0.35 s (snapshots 2 and 3 at
     # 0.21 and 0.31 s): it makes nothing then, and again after.
     made = d["inlets/made"][:, 1]
@@ -176,3 +178,30 @@ progress = false
     assert "[[inlet]] table 1 overflowed in step" in errors[0] and "mass_rate" in errors[0], errors[0]
     assert "checkpoint written to" in errors[0]
     assert list((tmp_path / "out" / "checkpoints").glob("checkpoint_*.h5"))
+
+
+def test_the_silo_filling_scene_reports_heap_segregation_and_outflow_grading(tmp_path):
+    """The shipped scene at 21 x 24 cells, a 14 s pour and a discharge from
+    15 s (measured at this size: angles 32.6 and 32.5 deg, fines 0.50 near
+    the pour against 0.32 at the walls, outflow 0.535 fines against a feed
+    of 0.473)."""
+    import json
+    from hgd_mpi.scenes import find_scene
+    text = find_scene("silo_filling").read_text()
+    for old, new in (("shape = [31, 50]", "shape = [21, 24]"), ("schedule = [0.0, 120.0]", "schedule = [0.0, 14.0]"),
+                     ("schedule = [130.0]", "schedule = [15.0]"), ("steps = 70000", "steps = 9000"),
+                     ("snapshot_every = 250", "snapshot_every = 150"), ("mass_rate = 0.007", "mass_rate = 0.012"),
+                     ("y = [0.0, 0.02]", "y = [0.0, 0.04]")):
+        assert old in text, old
+        text = text.replace(old, new)
+    scene = write_scene(tmp_path / "silo_filling.toml", text)
+    r = mpirun(1, hgd("run", scene, "--output", tmp_path / "out", "--no-plots"), timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "silo_filling report" in r.stdout and "exact at every snapshot" in r.stdout, r.stdout[-2000:]
+    report = json.loads((tmp_path / "out" / "plots" / "report.json").read_text())
+    assert report["balance_exact"] and report["grains_delivered"] > 1000 and report["discharged_grains"] > 500
+    for side in ("left", "right"):
+        assert abs(report[f"heap_angle_{side}_deg"] - 30.0) < 6.0, report
+    assert report["surface_fines_near_pour"] > report["surface_fines_far"] + 0.1, report
+    assert report["outflow_fines_overall"] > report["feed_fines_delivered"], report   # the corner heaps keep coarse grains
+    assert (tmp_path / "out" / "plots" / "silo_filling.png").stat().st_size > 10000
