@@ -60,7 +60,7 @@ import numpy as np
 from mpi4py import MPI
 
 from .. import sizes as size_codes
-from ..kernels.inlet import BLOCKED_ROW, CHARGE, POUR, REGION, feed_codes, place, surface_rows
+from ..kernels.inlet import BLOCKED_ROW, CHARGE, feed_codes, place, surface_rows
 from ..schema import FRACTION, Key, SceneError, cells_in
 from .base import Mechanism, SubStep
 from .outlet import class_edges
@@ -237,7 +237,7 @@ class Inlet(Mechanism):
 
     def __init__(self, sim):
         super().__init__(sim)
-        sc, d = self.scene, sim.decomp
+        sc = self.scene
         from ..initial import distribution_params
         self.inlets = sc.data["inlet"]
         n_in = len(self.inlets)
@@ -262,8 +262,6 @@ class Inlet(Mechanism):
         self.capacity = self.rows[:, 0] * self.limit
         self.charges = [o for o in range(n_in) if self.mode[o] == CHARGE]
         self.y_range = [inlet_cells(sc, inlet)[0] for inlet in self.inlets]
-        self.wall = sim.wall if sim.wall is not None else NO_WALL
-        self.local_shape = np.array(d.local_shape, dtype=np.int64)
         self.edges = class_edges(sc)
         self.class_of_code = np.clip(np.searchsorted(self.edges, size_codes.size_table(), side="right") - 1,
                                      0, len(self.edges) - 2).astype(np.int64)
@@ -277,6 +275,12 @@ class Inlet(Mechanism):
         self.overflow = None
 
     # ---------------------------------------------------------- a step
+    def _local_shape(self):
+        # Read from the decomposition at every call: every table of the
+        # inlet is global, so only this ties it to the block (which a
+        # rebalancing may move).
+        return np.array(self.sim.decomp.local_shape, dtype=np.int64)
+
     def made_by(self, o, step):
         """Grains inlet o has made by the start of `step`."""
         return int(math.floor(self.per_second[o] * open_time(self.inlets[o], step * self.scene.dt)))
@@ -310,8 +314,9 @@ class Inlet(Mechanism):
             n = int(self.rows[o, 0])
             out = np.empty(n, dtype=np.int64)
             y0, y1 = self.y_range[o]
-            surface_rows(sim.counts, np.int32(self.cap), self.wall, np.ascontiguousarray(self.targets[o, :n, 1]),
-                         y0, y1, sim.owned, sim.offset, self.local_shape, out)
+            surface_rows(sim.counts, np.int32(self.cap), sim.wall if sim.wall is not None else NO_WALL,
+                         np.ascontiguousarray(self.targets[o, :n, 1]), y0, y1, sim.owned, sim.offset,
+                         self._local_shape(), out)
             found.append(out)
         found = np.concatenate(found)
         sim.decomp.comm.Allreduce(MPI.IN_PLACE, found, op=MPI.MAX)
@@ -335,7 +340,7 @@ class Inlet(Mechanism):
         placed = np.zeros(grains.shape[0], dtype=np.int32)
         cells, counts = sim.block[:2]
         place(cells, counts, grains, self.mode, self.limit, self.targets, self.cumulative, self.rows, sim.owned, sim.offset,
-              self.local_shape, sim.key[0], sim.key[1], np.uint64(step), placed)
+              self._local_shape(), sim.key[0], sim.key[1], np.uint64(step), placed)
         here = int(placed.sum())
         sim.decomp.comm.Allreduce(MPI.IN_PLACE, placed, op=MPI.MAX)
         done = placed.astype(bool)
