@@ -12,7 +12,8 @@ class SceneError(ValueError):
 @dataclass(frozen=True)
 class Key:
     kind: str              # "int", "float", "bool", "str", "choice", "range", "list", "points",
-                           # "names" (a list of strings out of choices), "texts" (any strings)
+                           # "names" (a list of strings out of choices), "texts" (any strings),
+                           # "grains" (a table of [grains] keys, checked by the section that has it)
     default: object
     unit: str
     doc: str
@@ -35,6 +36,8 @@ class Key:
             return "a list of " + ", ".join(f'"{c}"' for c in self.choices)
         if self.kind == "bool":
             return "true, false"
+        if self.kind == "grains":
+            return "a table of [grains] keys"
         if self.kind == "str":
             return "any path"
         if self.kind == "list" and self.choices:        # a list of words
@@ -53,10 +56,10 @@ class Key:
         return text
 
 
-# Sections written as arrays of tables ([[mask]], [[outlet]]): each table is
+# Sections written as arrays of tables ([[mask]], [[outlet]], [[inlet]]): each table is
 # checked key by key against the section's keys; a single [section] table
 # is one entry.  The checked scene holds a list of tables for them.
-TABLE_ARRAYS = ("mask", "outlet")
+TABLE_ARRAYS = ("mask", "outlet", "inlet")
 
 
 def _lengths(allowed):

@@ -118,6 +118,10 @@ def _mobile_share(n_rec, n_donor, cap, M):
     movable = (M - n_rec) * n_donor
     if room * M >= movable:
         return 1.0
+    if movable == 0:
+        # A full receiver above its cap (an inlet, a refill or the initial
+        # fill can put it there): no mobile void, and no division by zero.
+        return 0.0
     return room * M / movable
 
 
