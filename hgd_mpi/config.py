@@ -112,6 +112,15 @@ CORE_SCHEMA = {
                       "velocity profiles against the kinematic model; plots and report.json)",
                       choices=("none", "mixing", "segregation", "comminution", "profiles", "hopper", "janssen",
                                "silo")),
+        # Work-balanced ranks (hgd_mpi/decomposition/balance.py, docs/parallel.md).
+        "balance": Key("choice", "off", "", "block boundaries: equal blocks, chosen once from the initial "
+                       "lattice's work, or also re-chosen while running (every balance_every steps, when the "
+                       "estimated imbalance exceeds balance_threshold)", choices=("off", "static", "dynamic")),
+        "balance_threshold": Key("float", 1.1, "", "balance = \"dynamic\": move blocks when the largest "
+                                 "rank's estimated work exceeds this many times the mean (1 moves whenever "
+                                 "the best cuts differ)", lo=1.0, hi=100.0),
+        "balance_every": Key("int", 200, "steps", "balance = \"dynamic\": steps between two checks of the "
+                             "imbalance (the shortest interval between two moves)", lo=1, hi=2**32 - 1),
     },
     "checkpoint": {
         "every_steps": Key("int", 0, "steps", "write a checkpoint every this many steps (0: never)",

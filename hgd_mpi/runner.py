@@ -218,6 +218,12 @@ def _run(scene, folder, ckpt_folder, comm, log, restart, stop_after, overwrite):
     summary = summarize(scene, sim, comm, t_start, timings, writer, start_step, folder, written, report)
     if rest is not None:
         summary["rest"] = {k: v for k, v in rest.items() if k != "nu"}
+    if sim.balancer.active:             # [run] balance (decomposition/balance.py)
+        summary["balance"] = b = sim.balancer.summary()
+        if rank == 0:
+            log(f"hgd-mpi: balance {b['mode']}: {b['moves']} move(s) in {b['seconds']:.2f} s, cuts x {b['cuts_x']} "
+                f"y {b['cuts_y']}; imbalance (max / mean) estimated {b['estimated_imbalance']:.3f}, "
+                f"measured {b['measured_imbalance']:.3f}")
     if rank == 0:
         log(f"hgd-mpi: done in {summary['wall_seconds']:.1f} s ({summary['step_seconds']:.1f} s stepping, "
             f"{t_io:.1f} s writing); "

@@ -22,6 +22,7 @@ from . import mechanisms
 from . import sizes as size_codes
 from .config import load_scene
 from .decomposition import CartesianDecomposition, exchange_axis
+from .decomposition.balance import Balancer
 from .fields import NO_FACES, FieldWindow, reads as field_reads
 from .initial import fill_initial
 from .kernels.stats import column_stats
@@ -77,6 +78,8 @@ class Simulation:
         self._readable = ({name for cls in sc.mechanisms for name in cls.reads + cls.provides}
                           | set(field_reads(sc)))
         self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
+        self.busy_seconds = 0.0         # wall time in sub-steps' apply (the measured work of [run] balance)
+        self.balance_seconds = 0.0      # wall time choosing cuts and moving blocks
         # [output] fields: the per-face move counts the kernels add to (fields.py);
         # without fields, 0-size arrays the kernels skip.
         self.field_window = FieldWindow(self) if sc.data["output"]["fields"] else None
@@ -94,6 +97,9 @@ class Simulation:
         self._check_probabilities = (any(c.makes_smaller_grains for c in sc.mechanisms) and
                                      any(c.probability_grows_for_small_grains for c in sc.mechanisms))
         self.initial_grains = self.total_grains()
+        # [run] balance: work-balanced cuts from the initial lattice (decomposition/balance.py).
+        self.balancer = Balancer(self)
+        self.balancer.start()
 
     # ---------------------------------------------------------- set-up
     def _build_sweeps(self):
@@ -209,7 +215,9 @@ class Simulation:
                     self._refresh_halo(sweep.substep.axis, need_low, need_high)
                 # Also with no pairs on this rank: apply may take part in a
                 # collective (a shared field), which every rank must enter.
+                t0 = time.perf_counter()
                 p, changed = sweep.mechanism.apply(sweep.substep, step, pairs)
+                self.busy_seconds += time.perf_counter() - t0
                 p_max = max(p_max, p)
                 if changed:
                     self.last_change_step = self.step_index
@@ -225,6 +233,7 @@ class Simulation:
             if self.field_window is not None:
                 self.field_window.sample()
             self.step_index += 1
+            self.balancer.after_step()
 
     # ---------------------------------------------------------- state
     def set_owned_cells(self, codes):
@@ -268,6 +277,7 @@ class Simulation:
                 mech.local_counters[c] = int(counters.get(c, 0)) if d.rank == 0 else 0
             mech.load_state(state.get(name, {}))
         self.initial_grains = initial_grains
+        self.balancer.start()           # cuts from the restored lattice
 
     @property
     def time(self):

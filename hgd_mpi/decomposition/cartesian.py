@@ -45,6 +45,13 @@ def choose_grid(size, shape):
     return best
 
 
+def uniform_cuts(n, p):
+    """The p+1 boundaries of p equal blocks of n cells (the first n % p one
+    cell longer)."""
+    base, extra = divmod(n, p)
+    return tuple(c * base + min(c, extra) for c in range(p + 1))
+
+
 def _describe(shape):
     return " x ".join(f"{n} ({name})" for n, name in zip(shape, AXIS_NAMES) if n > 1) or "1 cell"
 
@@ -55,9 +62,14 @@ class CartesianDecomposition:
     shape     global cells per axis (nz, ny, nx)
     periodic  per axis
     grid      ranks per axis (pz, py, px), or None to choose automatically
+    cuts      per axis, the pz+1 (py+1, px+1) block boundaries in global
+              cells (0 first, n last), or None for equal blocks; work-
+              balanced cuts come from decomposition/balance.py
+    cart      the Cartesian communicator of an earlier decomposition with
+              the same grid, reused (no collective) when only the cuts change
     """
 
-    def __init__(self, comm, shape, periodic, grid=None):
+    def __init__(self, comm, shape, periodic, grid=None, cuts=None, cart=None):
         self.shape = tuple(int(n) for n in shape)
         self.periodic = tuple(bool(p) for p in periodic)
         size = comm.Get_size()
@@ -75,20 +87,16 @@ class CartesianDecomposition:
                         f"process grid puts {dims[a]} ranks along {AXIS_NAMES[a]}, "
                         f"which has only {self.shape[a]} cells: more ranks than columns")
         self.dims = dims
-        self.comm = comm.Create_cart(list(dims), periods=list(self.periodic), reorder=False)
+        self.comm = cart if cart is not None else comm.Create_cart(list(dims), periods=list(self.periodic),
+                                                                     reorder=False)
         self.rank = self.comm.Get_rank()
         self.size = size
         self.coords = tuple(self.comm.Get_coords(self.rank))
         self.halo = tuple(1 if n > 1 else 0 for n in self.shape)
-        self.local_shape = []
-        self.offset = []
-        for a in range(3):
-            n, p, c = self.shape[a], dims[a], self.coords[a]
-            base, extra = divmod(n, p)
-            self.local_shape.append(base + (1 if c < extra else 0))
-            self.offset.append(c * base + min(c, extra))
-        self.local_shape = tuple(self.local_shape)
-        self.offset = tuple(self.offset)
+        self.cuts = tuple(tuple(int(b) for b in cuts[a]) if cuts is not None else uniform_cuts(self.shape[a], dims[a])
+                          for a in range(3))
+        self.offset = tuple(self.cuts[a][self.coords[a]] for a in range(3))
+        self.local_shape = tuple(self.cuts[a][self.coords[a] + 1] - self.offset[a] for a in range(3))
         # (low, high) neighbour ranks per axis; MPI.PROC_NULL at a wall.
         self.neighbours = tuple(self.comm.Shift(a, 1) for a in range(3))
 
