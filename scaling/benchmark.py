@@ -3,6 +3,7 @@ simulated second and resident memory per lattice cell, on 1 and 2 ranks.
 
     python scaling/benchmark.py                 # both scenes, 1 and 2 ranks, 3 repeats
     python scaling/benchmark.py --scene dense --ranks 1 2 4 --repeat 5
+    python scaling/benchmark.py --scene collapse --ranks 1 2 --balance dynamic
 
 Each measurement is a separate `mpirun -n R` job of this script in worker
 mode.  A worker compiles the kernels on a tiny scene first, records its
@@ -14,7 +15,9 @@ the largest over ranks; the total peak RSS per cell is printed too.
 Every point is measured --repeat times (3 by default).  One repeat runs
 each rank count once, in turn, so that a speed-up divides two runs made
 close together in time.  The table prints the median with the [min, max]
-range of the repeats: quote the median.
+range of the repeats: quote the median.  --balance sets [run] balance
+(decomposition/balance.py); the imbalance column is max / mean over ranks
+of the time spent in sub-steps during the timed steps (1 on one rank).
 """
 import argparse
 import json
@@ -57,7 +60,7 @@ def current_rss_bytes():
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def worker(name, steps, warmup):
+def worker(name, steps, warmup, balance="off"):
     from mpi4py import MPI
 
     from hgd_mpi import Simulation
@@ -65,10 +68,11 @@ def worker(name, steps, warmup):
     comm = MPI.COMM_WORLD
     warm_kernels()
     baseline = current_rss_bytes()
-    scene = SCENES[name][0]
+    scene = dict(SCENES[name][0], run={"balance": balance})
     sim = Simulation(scene, comm=comm)
     sim.step(warmup)
     comm.Barrier()
+    sim.busy_seconds = 0.0
     t0 = time.perf_counter()
     sim.step(steps)
     comm.Barrier()
@@ -80,6 +84,8 @@ def worker(name, steps, warmup):
     per_cell = comm.allreduce(per_cell, op=MPI.MAX)
     total_per_cell = comm.allreduce(total_per_cell, op=MPI.MAX)
     grains = sim.total_grains()          # collective: every rank calls it
+    from hgd_mpi.decomposition.balance import measured_imbalance
+    imbalance = measured_imbalance(comm, sim.busy_seconds)
     if comm.Get_rank() == 0:
         sc = sim.scene
         print(json.dumps({
@@ -88,22 +94,23 @@ def worker(name, steps, warmup):
             "cell_updates_per_second_per_core": sc.lattice_cells * steps / wall / comm.Get_size(),
             "wall_seconds_per_simulated_second": wall / (steps * sc.dt),
             "bytes_per_cell_above_baseline": per_cell, "bytes_per_cell_total": total_per_cell,
-            "grains": grains,
+            "grains": grains, "balance": balance, "imbalance": imbalance, "balance_moves": sim.balancer.moves,
+            "cuts_x": list(sim.decomp.cuts[2]),
         }))
 
 
-def launch(name, ranks, steps, warmup):
+def launch(name, ranks, steps, warmup, balance="off"):
     """One timed run of scene `name` on `ranks` ranks: the worker's JSON."""
     oversubscribed = ranks > (os.cpu_count() or 1)
     cmd = job_command(ranks, [sys.executable, __file__, "--worker", name, "--steps", steps,
-                              "--warmup", warmup], oversubscribe=oversubscribed)
+                              "--warmup", warmup, "--balance", balance], oversubscribe=oversubscribed)
     result = worker_result(cmd, timeout=1800, what="benchmark")
     result["oversubscribed"] = oversubscribed
     return result
 
 
 SUMMARISED = ("wall_seconds", "cell_updates_per_second_per_core", "wall_seconds_per_simulated_second",
-              "bytes_per_cell_above_baseline", "bytes_per_cell_total")
+              "bytes_per_cell_above_baseline", "bytes_per_cell_total", "imbalance")
 
 
 def summarise(runs, base_runs):
@@ -111,7 +118,7 @@ def summarise(runs, base_runs):
     figure, and of the speed-up against the same repeat of the first rank
     count."""
     first = runs[0]
-    point = {k: first[k] for k in ("scene", "ranks", "grid", "cells", "steps", "oversubscribed")}
+    point = {k: first[k] for k in ("scene", "ranks", "grid", "cells", "steps", "oversubscribed", "balance")}
     point["repeats"] = len(runs)
     for key in SUMMARISED:
         point[key] = spread([r[key] for r in runs])
@@ -121,14 +128,15 @@ def summarise(runs, base_runs):
 
 
 HEADER = (f"{'scene':9} {'ranks':>5} {'cells':>10} {'steps':>6} {'Mcell-upd/s/core median [min, max]':>36} "
-          f"{'wall s/sim s':>12} {'B/cell':>7} {'B/cell tot':>10}  speed-up median [min, max]")
+          f"{'wall s/sim s':>12} {'B/cell':>7} {'B/cell tot':>10} {'imbalance':>9}  speed-up median [min, max]")
 
 
 def table_row(p):
     return (f"{p['scene']:9} {p['ranks']:5d} {p['cells']:10d} {p['steps']:6d} "
             f"{median_range(p['cell_updates_per_second_per_core'], '{:.1f}', 1e6):>36} "
             f"{p['wall_seconds_per_simulated_second']['median']:12.3f} "
-            f"{p['bytes_per_cell_above_baseline']['median']:7.2f} {p['bytes_per_cell_total']['median']:10.1f}  "
+            f"{p['bytes_per_cell_above_baseline']['median']:7.2f} {p['bytes_per_cell_total']['median']:10.1f} "
+            f"{p['imbalance']['median']:9.2f}  "
             f"{median_range(p['speed_up'], '{:.2f}')}{oversubscribed_mark(p)}")
 
 
@@ -142,10 +150,12 @@ def main():
     p.add_argument("--warmup", type=int, help="untimed steps first (default per scene)")
     p.add_argument("--repeat", type=int, default=3, help="runs per point (default: 3); the median is quoted")
     p.add_argument("--json", help="also write every point, with its runs, to this file")
+    p.add_argument("--balance", choices=("off", "static", "dynamic"), default="off",
+                   help="[run] balance of the runs (default: off, equal blocks)")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        worker(args.worker, args.steps, args.warmup)
+        worker(args.worker, args.steps, args.warmup, args.balance)
         return
     if args.repeat < 1:
         p.error(f"--repeat must be at least 1, got {args.repeat}")
@@ -160,7 +170,7 @@ def main():
         runs = {ranks: [] for ranks in args.ranks}
         for _ in range(args.repeat):
             for ranks in args.ranks:
-                runs[ranks].append(launch(name, ranks, steps, warmup))
+                runs[ranks].append(launch(name, ranks, steps, warmup, args.balance))
         for ranks in args.ranks:
             point = summarise(runs[ranks], runs[args.ranks[0]])
             results.append(point)
