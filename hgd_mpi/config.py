@@ -114,11 +114,11 @@ CORE_SCHEMA = {
                                "silo")),
         # Work-balanced ranks (hgd_mpi/decomposition/balance.py, docs/parallel.md).
         "balance": Key("choice", "off", "", "block boundaries: equal blocks, chosen once from the initial "
-                       "lattice's work, or also re-chosen while running (every balance_every steps, when the "
-                       "estimated imbalance exceeds balance_threshold)", choices=("off", "static", "dynamic")),
+                       "lattice's estimated work, or also re-chosen while running (every balance_every steps, "
+                       "when the measured imbalance exceeds balance_threshold)", choices=("off", "static", "dynamic")),
         "balance_threshold": Key("float", 1.1, "", "balance = \"dynamic\": move blocks when the largest "
-                                 "rank's estimated work exceeds this many times the mean (1 moves whenever "
-                                 "the best cuts differ)", lo=1.0, hi=100.0),
+                                 "rank's time in sub-steps since the last check exceeds this many times the mean "
+                                 "(1: whenever the best cuts differ)", lo=1.0, hi=100.0),
         "balance_every": Key("int", 200, "steps", "balance = \"dynamic\": steps between two checks of the "
                              "imbalance (the shortest interval between two moves)", lo=1, hi=2**32 - 1),
     },

@@ -15,11 +15,14 @@ is summed over the other two axes into a profile of the global slabs
 the cuts split that profile into equal shares of the total (choose_cuts).
 
     off      equal blocks (cartesian.py), nothing measured
-    static   cuts from the initial lattice, once, before the first step
-    dynamic  static, then every balance_every steps the estimated imbalance
-             (max / mean of the ranks' estimated work under the current
-             cuts) is measured; above balance_threshold the cuts are
-             chosen again and, where they differ, the blocks move
+    static   cuts from the estimate on the initial lattice (and on a
+             restored one), once
+    dynamic  static, then every balance_every steps the measured imbalance
+             (max / mean of the ranks' wall time inside sub-steps since the
+             last check) is compared with balance_threshold; above it the
+             cuts are chosen again from the measured time of every block,
+             spread over its slabs as the estimate says, and, where they
+             differ, the blocks move
 
 Moving is the in-memory equivalent of a checkpoint and a restart on the
 new cuts (rebalance): the owned lattice goes to its new owners by
@@ -55,16 +58,15 @@ _TAG_MOVE = 41
 # ---------------------------------------------------------------- cuts
 def choose_cuts(work, parts):
     """The parts+1 boundaries that split the slabs 0..n-1 with the given
-    work (non-negative integers) into `parts` contiguous runs of at least
+    work (non-negative numbers) into `parts` contiguous runs of at least
     one slab: cut k goes where the prefix sum of the work is nearest to
-    k/parts of the total (the lower one on a tie).  Integer arithmetic,
-    so the same profile gives the same cuts everywhere."""
-    work = np.asarray(work, dtype=np.int64)
+    k/parts of the total (the lower one on a tie)."""
+    work = np.asarray(work)
     n = work.size
     if parts > n:
         raise ValueError(f"{parts} blocks cannot split {n} slabs")
     prefix = np.concatenate([[0], np.cumsum(work)])
-    total = int(prefix[-1])
+    total = prefix[-1]
     cuts = [0]
     for k in range(1, parts):
         lo, hi = cuts[-1] + 1, n - (parts - k)       # leave a slab for every later block
@@ -100,27 +102,36 @@ def cell_work(sim):
     return work
 
 
-def work_profiles(sim):
-    """Per axis, the estimated work of every global slab (identical on
-    every rank: one allreduce of integers)."""
+def work_profiles(sim, seconds=None):
+    """Per axis, the work of every global slab, on rank 0 (None elsewhere;
+    collective).  Without `seconds`: the estimate of every cell, summed.
+    With seconds (this rank's measured time in sub-steps since the last
+    check): each cell's estimate times its rank's seconds per unit of
+    estimate, so the profile carries the measured time of every block,
+    spread over its slabs as the estimate says."""
     d = sim.decomp
     work = cell_work(sim)
+    scale = 1 if seconds is None else seconds / max(int(work.sum(dtype=np.int64)), 1)
     parts = []
     for a in range(3):
-        profile = np.zeros(d.shape[a], dtype=np.int64)
+        profile = np.zeros(d.shape[a], dtype=np.int64 if seconds is None else np.float64)
         others = tuple(b for b in range(3) if b != a)
-        profile[d.offset[a]:d.offset[a] + d.local_shape[a]] = work.sum(axis=others)
+        profile[d.offset[a]:d.offset[a] + d.local_shape[a]] = work.sum(axis=others) * scale
         parts.append(profile)
     flat = np.concatenate(parts)
-    d.comm.Allreduce(MPI.IN_PLACE, flat, op=MPI.SUM)
-    return np.split(flat, np.cumsum(d.shape)[:-1])
+    total = np.empty_like(flat) if d.rank == 0 else None
+    d.comm.Reduce(flat, total, op=MPI.SUM, root=0)
+    return np.split(total, np.cumsum(d.shape)[:-1]) if d.rank == 0 else None
 
 
-def balanced_cuts(sim, profiles=None):
-    """The cuts of every axis of the process grid from the work profiles."""
+def balanced_cuts(sim, seconds=None):
+    """The cuts of every axis of the process grid from the work profiles
+    (collective): chosen on rank 0 and sent to all, so every rank moves to
+    the same cuts whatever the order floating-point sums took."""
     d = sim.decomp
-    profiles = work_profiles(sim) if profiles is None else profiles
-    return tuple(choose_cuts(profiles[a], d.dims[a]) for a in range(3))
+    profiles = work_profiles(sim, seconds)
+    cuts = tuple(choose_cuts(profiles[a], d.dims[a]) for a in range(3)) if d.rank == 0 else None
+    return d.comm.bcast(cuts, root=0)
 
 
 def estimated_imbalance(sim):
@@ -275,8 +286,9 @@ class Balancer:
         self.every = int(run["balance_every"])
         self.moves = 0                    # rebalances that moved blocks
         self.checks = 0
-        self.last_imbalance = None        # estimated, at the last check (after a move: of the new cuts)
+        self.last_imbalance = None        # measured, at the last check
         self.active = self.mode != "off" and any(p > 1 for p in sim.decomp.dims)
+        self._busy_at_check = 0.0
 
     def start(self):
         """static and dynamic: cuts from the initial lattice (collective)."""
@@ -284,20 +296,24 @@ class Balancer:
             self._move(balanced_cuts(self.sim))
 
     def after_step(self):
-        """dynamic: every `every` steps, move when the estimated imbalance
-        exceeds the threshold (collective, the same decision on every rank)."""
-        if not self.active or self.mode != "dynamic" or self.sim.step_index % self.every:
+        """dynamic: every `every` steps, the measured imbalance of the steps
+        since the last check (max / mean of the ranks' time in sub-steps,
+        one allgather: the same numbers, so the same decision, on every
+        rank); above the threshold, cuts from the measured time and move."""
+        sim = self.sim
+        if not self.active or self.mode != "dynamic" or sim.step_index % self.every:
             return
         self.checks += 1
-        self.last_imbalance = estimated_imbalance(self.sim)
+        seconds = sim.busy_seconds - self._busy_at_check
+        self._busy_at_check = sim.busy_seconds
+        self.last_imbalance = measured_imbalance(sim.decomp.comm, seconds)
         if self.last_imbalance > self.threshold:
-            self._move(balanced_cuts(self.sim))
+            self._move(balanced_cuts(sim, seconds))
 
     def _move(self, cuts):
         t0 = time.perf_counter()
         if rebalance(self.sim, cuts):
             self.moves += 1
-        self.last_imbalance = estimated_imbalance(self.sim)
         self.sim.balance_seconds += time.perf_counter() - t0
 
     def summary(self):
