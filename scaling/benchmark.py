@@ -95,6 +95,7 @@ def worker(name, steps, warmup, balance="off"):
             "wall_seconds_per_simulated_second": wall / (steps * sc.dt),
             "bytes_per_cell_above_baseline": per_cell, "bytes_per_cell_total": total_per_cell,
             "grains": grains, "balance": balance, "imbalance": imbalance, "balance_moves": sim.balancer.moves,
+            "balance_seconds": sim.balance_seconds,
             "cuts_x": list(sim.decomp.cuts[2]),
         }))
 

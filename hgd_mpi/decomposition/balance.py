@@ -10,9 +10,9 @@ cheap as an empty cell).  A cell costs EMPTY_WORK, OCCUPIED_WORK more if
 it holds grains (the grain-pair and crushing sweeps act on every grain),
 and MOBILE_WORK more for every such pair it is the lower cell of
 (docs/parallel.md has the measured costs).  Along every axis the estimate
-is summed over the other two axes into a profile of the global slabs
-(integers summed over ranks, so every rank holds the same profile), and
-the cuts split that profile into equal shares of the total (choose_cuts).
+is summed over the other two axes into a profile of the global slabs,
+summed over ranks on rank 0, whose cuts split that profile into equal
+shares of the total (choose_cuts) and go to every rank.
 
     off      equal blocks (cartesian.py), nothing measured
     static   cuts from the estimate on the initial lattice (and on a
@@ -43,8 +43,6 @@ from mpi4py import MPI
 
 from .cartesian import CartesianDecomposition
 from .halo import exchange_all, exchange_axis
-
-MODES = ("off", "static", "dynamic")
 
 # Work units of one cell per step (docs/parallel.md: kernel time of a
 # cell in a pair that can move against an empty cell, about 30 to 1).
