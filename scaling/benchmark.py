@@ -86,6 +86,7 @@ def worker(name, steps, warmup, balance="off"):
     grains = sim.total_grains()          # collective: every rank calls it
     from hgd_mpi.decomposition.balance import measured_imbalance
     imbalance = measured_imbalance(comm, sim.busy_seconds)
+    busy_max = comm.allreduce(sim.busy_seconds, op=MPI.MAX)      # the slowest rank's time in sub-steps
     if comm.Get_rank() == 0:
         sc = sim.scene
         print(json.dumps({
@@ -95,7 +96,7 @@ def worker(name, steps, warmup, balance="off"):
             "wall_seconds_per_simulated_second": wall / (steps * sc.dt),
             "bytes_per_cell_above_baseline": per_cell, "bytes_per_cell_total": total_per_cell,
             "grains": grains, "balance": balance, "imbalance": imbalance, "balance_moves": sim.balancer.moves,
-            "balance_seconds": sim.balance_seconds,
+            "balance_seconds": sim.balance_seconds, "busy_seconds_max": busy_max,
             "cuts_x": list(sim.decomp.cuts[2]),
         }))
 
