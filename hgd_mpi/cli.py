@@ -33,7 +33,7 @@ def _parser():
                         "holds snapshots.h5 or scene.toml is refused (with --restart the run continues there)")
     r.add_argument("--steps", type=int, help="number of steps (overrides [run] steps)")
     r.add_argument("--seed", type=int, help="random seed (overrides [run] seed)")
-    r.add_argument("--grid", help="process grid PXxPY (2-D) or PY (1-D), overrides [decomposition] grid")
+    r.add_argument("--grid", help="process grid PXxPY (2-D), PXxPYxPZ (3-D) or PY (1-D), overrides [decomposition] grid")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-plots", action="store_true", help="no PNG plots")
     r.add_argument("--restart", metavar="CHECKPOINT",

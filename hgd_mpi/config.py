@@ -41,13 +41,16 @@ GRAIN_KEYS = {
 
 CORE_SCHEMA = {
     "domain": {
-        "shape": Key("list", None, "cells", "lattice size: [ny] (1-D, vertical) or [nx, ny] (2-D)",
-                     lo=1, hi=2**31 - 1, length=(1, 2), required=True),
+        "shape": Key("list", None, "cells", "lattice size: [ny] (1-D, vertical), [nx, ny] (2-D) or "
+                     "[nx, ny, nz] (3-D; y is vertical in every case)",
+                     lo=1, hi=2**31 - 1, length=(1, 2, 3), required=True),
         "M": Key("int", 100, "cells", "microstructural cells per spatial cell", lo=1, hi=100000),
         "cell_size": Key("float", 0.01, "m", "side dx = dy of a spatial cell", lo=0.0, lo_open=True, hi=1e6),
         "boundary_x": Key("choice", "wall", "", "boundary along x (periodic needs an even nx)",
                           choices=("wall", "periodic")),
         "boundary_y": Key("choice", "wall", "", "boundary along y (periodic needs an even ny)",
+                          choices=("wall", "periodic")),
+        "boundary_z": Key("choice", "wall", "", "boundary along z (3-D; periodic needs an even nz)",
                           choices=("wall", "periodic")),
     },
     "physics": {
@@ -88,6 +91,8 @@ CORE_SCHEMA = {
                  length=(2,), **_FRACTION),
         "y": Key("range", [0.0, 1.0], "fraction of height", "vertical extent of the block (column)",
                  length=(2,), **_FRACTION),
+        "z": Key("range", [0.0, 1.0], "fraction of depth", "extent of the block along z (column, 3-D)",
+                 length=(2,), **_FRACTION),
         "layers": Key("layers", [], "", "layers (kind = \"layers\"): array of tables, each with "
                       "`y` = [bottom, top] (fractions of height), `nu` and optionally a `grains` table"),
     },
@@ -122,8 +127,8 @@ CORE_SCHEMA = {
         "folder": Key("str", "checkpoints", "path", "where checkpoints go, relative to the output folder"),
     },
     "decomposition": {
-        "grid": Key("list", None, "ranks", "process grid [px, py] (2-D) or [py] (1-D)",
-                    lo=1, hi=2**31 - 1, length=(1, 2), default_text="fewest halo columns"),
+        "grid": Key("list", None, "ranks", "process grid [px, py] (2-D), [px, py, pz] (3-D) or [py] (1-D)",
+                    lo=1, hi=2**31 - 1, length=(1, 2, 3), default_text="fewest halo columns"),
     },
     "output": {
         "fields": Key("names", [], "", "fields every snapshot holds besides nu and mean_size, averaged "
@@ -332,24 +337,30 @@ class Scene:
         shape = dom["shape"]
         self.ndim = len(shape)
         nx, ny = (1, shape[0]) if self.ndim == 1 else (shape[0], shape[1])
-        self.shape = (1, ny, nx)                      # (z, y, x)
-        self.periodic = (False, dom["boundary_y"] == "periodic", dom["boundary_x"] == "periodic")
-        for axis, name, n in ((1, "boundary_y", ny), (2, "boundary_x", nx)):
+        nz = shape[2] if self.ndim == 3 else 1
+        self.shape = (nz, ny, nx)                     # (z, y, x)
+        self.periodic = (dom["boundary_z"] == "periodic", dom["boundary_y"] == "periodic",
+                         dom["boundary_x"] == "periodic")
+        for axis, name, n in ((0, "boundary_z", nz), (1, "boundary_y", ny), (2, "boundary_x", nx)):
             if self.periodic[axis] and n % 2:
                 raise SceneError(f"{self.source}: [domain] {name} = \"periodic\" needs an even number "
                                  f"of cells along that axis (the pair sub-steps alternate), got {n}")
         if self.ndim == 1 and dom["boundary_x"] != "wall":
             raise SceneError(f"{self.source}: [domain] boundary_x: a 1-D scene has no x axis")
+        if self.ndim < 3 and dom["boundary_z"] != "wall":
+            raise SceneError(f"{self.source}: [domain] boundary_z: a {self.ndim}-D scene has no z axis "
+                             f"(shape = [nx, ny, nz] makes it 3-D)")
         grid = self.data["decomposition"]["grid"]
         if grid is not None:
             if len(grid) != self.ndim:
                 raise SceneError(f"{self.source}: [decomposition] grid = {grid}: expected {self.ndim} "
-                                 f"number(s), one per axis of shape")
+                                 f"number(s), one per axis of shape = {shape}")
             px, py = (1, grid[0]) if self.ndim == 1 else (grid[0], grid[1])
-            self.grid = (1, py, px)
+            pz = grid[2] if self.ndim == 3 else 1
+            self.grid = (pz, py, px)
         else:
             self.grid = None
-        self.lattice_cells = int(nx) * int(ny) * dom["M"]   # a count (Simulation.cells is the lattice)
+        self.lattice_cells = int(nx) * int(ny) * int(nz) * dom["M"]   # a count (Simulation.cells is the lattice)
 
     def _check_masks(self):
         """[[mask]] tables (hgd_mpi/masks.py); an image's path is stored
@@ -391,6 +402,10 @@ class Scene:
                 grains = (_check_grains(f"{lw} grains", layer["grains"]) if "grains" in layer
                           else base_grains)
                 self.regions.append(([0.0, 1.0], y, nu, grains))
+        # Every region spans the whole depth but a 3-D column's.
+        self.initial_z = ini["z"] if ini["kind"] == "column" else [0.0, 1.0]
+        if self.ndim < 3 and ini["z"] != [0.0, 1.0]:
+            raise SceneError(f"{where} z = {ini['z']}: a {self.ndim}-D scene has no z axis")
         if ini["kind"] != "layers" and ini["layers"]:
             raise SceneError(f"{where} layers are only used with kind = \"layers\"")
 

@@ -109,34 +109,36 @@ def distribution_params(grains):
 
 def fill_initial(cells, counts, decomp, scene, key):
     """Write the scene's initial condition into the owned part of the block."""
-    _, ny, nx = scene.shape
+    nz, ny, nx = scene.shape
     M = scene.M
     owned = decomp.owned
     cells[...] = 0
     counts[...] = 0
     wall = None
+    owned_range = [np.arange(decomp.offset[a], decomp.offset[a] + decomp.local_shape[a]) for a in range(3)]
     if scene.masks:
-        from .masks import wall_rows
-        wall = wall_rows(scene.masks, scene.shape,
-                         np.arange(decomp.offset[1], decomp.offset[1] + decomp.local_shape[1]),
-                         np.arange(decomp.offset[2], decomp.offset[2] + decomp.local_shape[2]))
+        from .masks import wall_cells
+        wall = wall_cells(scene.masks, scene.shape, *owned_range)
+    z0, z1 = cells_in(scene.initial_z, nz)
     for xr, yr, nu, grains in scene.regions:
         x0, x1 = cells_in(xr, nx)
         y0, y1 = cells_in(yr, ny)
         # Intersect with the owned block (global indices), then to local.
-        gx = np.arange(max(x0, decomp.offset[2]), min(x1, decomp.offset[2] + decomp.local_shape[2]))
-        gy = np.arange(max(y0, decomp.offset[1]), min(y1, decomp.offset[1] + decomp.local_shape[1]))
-        if gx.size == 0 or gy.size == 0:
+        gz = owned_range[0][(owned_range[0] >= z0) & (owned_range[0] < z1)]
+        gy = owned_range[1][(owned_range[1] >= y0) & (owned_range[1] < y1)]
+        gx = owned_range[2][(owned_range[2] >= x0) & (owned_range[2] < x1)]
+        if gx.size == 0 or gy.size == 0 or gz.size == 0:
             continue
-        GY, GX = np.meshgrid(gy, gx, indexing="ij")
-        GY, GX = GY.ravel(), GX.ravel()
+        GZ, GY, GX = (g.ravel() for g in np.meshgrid(gz, gy, gx, indexing="ij"))
         if wall is not None:
-            open_cells = ~wall[GY - decomp.offset[1], GX - decomp.offset[2]]
-            GY, GX = GY[open_cells], GX[open_cells]
-        columns = np.stack([np.full_like(GX, owned[0, 0]),
+            open_cells = ~wall[GZ - decomp.offset[0], GY - decomp.offset[1], GX - decomp.offset[2]]
+            GZ, GY, GX = GZ[open_cells], GY[open_cells], GX[open_cells]
+        columns = np.stack([GZ - decomp.offset[0] + owned[0, 0],
                             GY - decomp.offset[1] + owned[1, 0],
                             GX - decomp.offset[2] + owned[2, 0]], axis=1).astype(np.int64)
-        gids = (GY.astype(np.uint64) * np.uint64(nx) + GX.astype(np.uint64))
+        # The cell's global linear index (z, y, x order; gz = 0 in 2-D).
+        gids = ((GZ.astype(np.uint64) * np.uint64(ny) + GY.astype(np.uint64)) * np.uint64(nx)
+                + GX.astype(np.uint64))
         dist, params = distribution_params(grains)
         n_solid = int(round(nu * M))
         fill_columns(cells, counts, columns, gids, n_solid, key[0], key[1], dist, params)

@@ -6,7 +6,13 @@ lies inside any of the masks (their union).  Coordinates are fractions of
 the domain: the centre of global cell (gy, gx) is ((gx + 0.5) / nx,
 (gy + 0.5) / ny).
 
-    box       x = [lo, hi], y = [lo, hi]: the cells whose centres lie in both
+    box       x = [lo, hi], y = [lo, hi] (3-D: and z = [lo, hi], default the whole
+              depth): the cells whose centres lie in all of them
+    cylinder  3-D: a vertical round cylinder, axis at centre = [x, z] (fractions of
+              width and depth), radius (fraction of the width), over y = [lo, hi]
+              (default the whole height); side = "outside" (default) masks
+              every cell whose centre lies outside it (a round silo's wall),
+              "inside" the cells inside (a round post)
     polygon   vertices = [[x, y], ...] (3 or more, in [0, 1], not self-intersecting):
               the cells whose centres lie inside (even-odd rule)
     hopper    a centred outlet `outlet_width` wide (fraction of the domain width)
@@ -21,6 +27,10 @@ the domain: the centre of global cell (gy, gx) is ((gx + 0.5) / nx,
               have exactly (ny, nx) entries: no resampling, so that what the file
               shows is what the lattice gets.
 
+In 3-D the kinds other than box and cylinder are prisms: the same (y, x)
+mask at every z.  The centre of global cell (gz, gy, gx) lies at
+((gx + 0.5) / nx, (gy + 0.5) / ny, (gz + 0.5) / nz).
+
 Everything here is a function of the scene and of global indices: every
 rank computes the same mask for any cell it asks about, its own block and
 its halo, without talking to the others.
@@ -32,15 +42,23 @@ import numpy as np
 
 from .schema import FRACTION, Key, SceneError, cells_in
 
-KINDS = ("box", "polygon", "hopper", "image")
+KINDS = ("box", "polygon", "hopper", "image", "cylinder")
 
 MASK_KEYS = {
     "kind": Key("choice", None, "", "the shape of the wall (docs/model.md, \"Masks and outlets\")",
                 choices=KINDS, required=True),
     "x": Key("range", None, "fraction of width", "box: its x extent; hopper: the band it fills "
              "(default the whole width)", length=(2,), default_text="box: required", **FRACTION),
-    "y": Key("range", None, "fraction of height", "box: its y extent", length=(2,),
-             default_text="box: required", **FRACTION),
+    "y": Key("range", None, "fraction of height", "box: its y extent; cylinder: its height range "
+             "(default the whole height)", length=(2,), default_text="box: required", **FRACTION),
+    "z": Key("range", None, "fraction of depth", "box (3-D): its z extent (default the whole depth)",
+             length=(2,), default_text="the whole depth", **FRACTION),
+    "centre": Key("list", None, "fraction of width, depth", "cylinder: its axis [x, z]", length=(2,),
+                  default_text="cylinder: required", **FRACTION),
+    "radius": Key("float", None, "fraction of width", "cylinder: its radius (in cells: radius * nx)",
+                  lo=0.0, lo_open=True, hi=10.0, default_text="cylinder: required"),
+    "side": Key("choice", "outside", "", "cylinder: mask the cells outside it (a round silo) or inside it "
+                "(a post)", choices=("outside", "inside")),
     "vertices": Key("points", None, "fraction of width, height", "polygon: its corners [[x, y], ...] "
                     "in order, not self-intersecting", length=tuple(range(3, 1025)),
                     default_text="polygon: required", **FRACTION),
@@ -57,9 +75,9 @@ MASK_KEYS = {
 
 # The keys each kind needs (all of them) and may have.
 NEEDS = {"box": ("x", "y"), "polygon": ("vertices",), "hopper": ("half_angle", "outlet_width",
-         "transition_height"), "image": ("file",)}
-MAY = {"box": ("x", "y"), "polygon": ("vertices",), "hopper": ("half_angle", "outlet_width",
-       "transition_height", "x"), "image": ("file",)}
+         "transition_height"), "image": ("file",), "cylinder": ("centre", "radius")}
+MAY = {"box": ("x", "y", "z"), "polygon": ("vertices",), "hopper": ("half_angle", "outlet_width",
+       "transition_height", "x"), "image": ("file",), "cylinder": ("centre", "radius", "y", "side")}
 
 
 # ---------------------------------------------------------------- checks
@@ -148,7 +166,7 @@ def check_masks(scene, tables):
         where = f"{scene.source}: [[mask]] table {n + 1}"
         kind = m["kind"]
         for key in MASK_KEYS:
-            if key != "kind" and m[key] is not None and key not in MAY[kind]:
+            if key not in ("kind", "side") and m[key] is not None and key not in MAY[kind]:
                 raise SceneError(f"{where}: key {key!r} is not used by kind = \"{kind}\" "
                                  f"(it uses {', '.join(MAY[kind])})")
         for key in NEEDS[kind]:
@@ -157,7 +175,13 @@ def check_masks(scene, tables):
                                  f"{MASK_KEYS[key].range_text()})")
         if scene.ndim == 1 and kind != "box":
             raise SceneError(f"{where}: kind = \"{kind}\" needs a 2-D domain ([domain] shape = [nx, ny])")
+        if kind == "cylinder" and scene.ndim != 3:
+            raise SceneError(f"{where}: kind = \"cylinder\" needs a 3-D domain ([domain] shape = [nx, ny, nz])")
+        if m["z"] is not None and scene.ndim != 3:
+            raise SceneError(f"{where}: z = {m['z']}: a {scene.ndim}-D domain has no z axis")
         m = dict(m)
+        if kind == "cylinder" and m["y"] is None:
+            m["y"] = [0.0, 1.0]
         if kind == "polygon":
             bad = self_intersection(m["vertices"])
             if bad is not None:
@@ -204,9 +228,8 @@ def _hopper_wall(cx, cy, m, nx, ny):
     return band & (np.abs(cx - centre) > opening)
 
 
-def wall_rows(masks, shape, gy, gx):
-    """Masked cells (bools, (len(gy), len(gx))) for the global rows gy and
-    columns gx (arrays of indices within the domain)."""
+def _wall_plane(masks, shape, gy, gx):
+    """The masks that do not depend on z (all in 2-D), (len(gy), len(gx))."""
     _, ny, nx = shape
     gy = np.asarray(gy, dtype=np.int64)
     gx = np.asarray(gx, dtype=np.int64)
@@ -216,22 +239,64 @@ def wall_rows(masks, shape, gy, gx):
     for m in masks:
         kind = m["kind"]
         if kind == "box":
+            if m["z"] is not None:
+                continue
             (x0, x1), (y0, y1) = cells_in(m["x"], nx), cells_in(m["y"], ny)
             wall |= ((gy >= y0) & (gy < y1))[:, None] & ((gx >= x0) & (gx < x1))[None, :]
         elif kind == "polygon":
             wall |= _inside_polygon(cx / nx, cy / ny, m["vertices"])
         elif kind == "hopper":
             wall |= _hopper_wall(cx, cy, m, nx, ny)
-        else:
+        elif kind == "image":
             wall |= m["wall"][np.ix_(gy, gx)]
     return wall
 
 
+def _depends_on_z(m):
+    return m["kind"] == "cylinder" or (m["kind"] == "box" and m["z"] is not None)
+
+
+def wall_cells(masks, shape, gz, gy, gx):
+    """Masked cells (bools, (len(gz), len(gy), len(gx))) for the global
+    indices gz, gy, gx (arrays of indices within the domain)."""
+    nz, ny, nx = shape
+    gz = np.asarray(gz, dtype=np.int64)
+    gy = np.asarray(gy, dtype=np.int64)
+    gx = np.asarray(gx, dtype=np.int64)
+    wall = np.broadcast_to(_wall_plane(masks, shape, gy, gx), (gz.size, gy.size, gx.size)).copy()
+    for m in masks:
+        if not _depends_on_z(m):
+            continue
+        (y0, y1) = cells_in(m["y"], ny)
+        in_y = ((gy >= y0) & (gy < y1))[None, :, None]
+        if m["kind"] == "box":
+            (x0, x1), (z0, z1) = cells_in(m["x"], nx), cells_in(m["z"], nz)
+            wall |= (((gz >= z0) & (gz < z1))[:, None, None] & in_y
+                     & ((gx >= x0) & (gx < x1))[None, None, :])
+        else:
+            # Distances in cells of x (the radius is a fraction of the width);
+            # z in cells too, so a round silo is round on a cubic lattice.
+            dx = (gx + 0.5) - m["centre"][0] * nx
+            dz = (gz + 0.5) - m["centre"][1] * nz
+            r2 = dz[:, None] ** 2 + dx[None, :] ** 2
+            inside = (r2 <= (m["radius"] * nx) ** 2)[:, None, :]
+            wall |= in_y & (~inside if m["side"] == "outside" else inside)
+    return wall
+
+
+def wall_rows(masks, shape, gy, gx):
+    """Masked cells (bools, (len(gy), len(gx))) for the global rows gy and
+    columns gx of the plane z = 0 (the whole mask in 2-D)."""
+    return wall_cells(masks, shape, [0], gy, gx)[0]
+
+
 def global_wall(scene):
-    """The mask of the whole lattice, (ny, nx) bools (tests, plots and the
-    checks; a run evaluates only its block: local_wall)."""
-    _, ny, nx = scene.shape
-    return wall_rows(scene.masks, scene.shape, np.arange(ny), np.arange(nx))
+    """The mask of the whole lattice, (ny, nx) bools in 1-D and 2-D, (nz,
+    ny, nx) in 3-D (tests, plots and the checks; a run evaluates only its
+    block: local_wall)."""
+    nz, ny, nx = scene.shape
+    wall = wall_cells(scene.masks, scene.shape, np.arange(nz), np.arange(ny), np.arange(nx))
+    return wall if scene.ndim == 3 else wall[0]
 
 
 def _global_index(local, offset, owned_lo, n, periodic):
@@ -245,18 +310,19 @@ def _global_index(local, offset, owned_lo, n, periodic):
 def padded_wall(scene, decomp, rows_lo, rows_n):
     """uint8 (Lz, rows_n, Lx) for padded-y indices rows_lo .. rows_lo +
     rows_n - 1 of the block (they may extend past the halo) and every
-    padded x column: 1 where the global cell is masked, 0 elsewhere and
-    beyond a wall."""
-    _, ny, nx = scene.shape
+    padded z and x column: 1 where the global cell is masked, 0 elsewhere
+    and beyond a wall."""
+    nz, ny, nx = scene.shape
     lz, _, lx = decomp.padded_shape
     owned = decomp.owned
+    gz = _global_index(np.arange(lz), decomp.offset[0], owned[0, 0], nz, scene.periodic[0])
     gy = _global_index(np.arange(rows_lo, rows_lo + rows_n), decomp.offset[1], owned[1, 0], ny,
                        scene.periodic[1])
     gx = _global_index(np.arange(lx), decomp.offset[2], owned[2, 0], nx, scene.periodic[2])
     out = np.zeros((lz, rows_n, lx), dtype=np.uint8)
-    iy, ix = np.nonzero(gy >= 0)[0], np.nonzero(gx >= 0)[0]
-    if iy.size and ix.size:
-        out[:, iy[:, None], ix[None, :]] = wall_rows(scene.masks, scene.shape, gy[iy], gx[ix])
+    iz, iy, ix = np.nonzero(gz >= 0)[0], np.nonzero(gy >= 0)[0], np.nonzero(gx >= 0)[0]
+    if iz.size and iy.size and ix.size:
+        out[np.ix_(iz, iy, ix)] = wall_cells(scene.masks, scene.shape, gz[iz], gy[iy], gx[ix])
     return out
 
 
@@ -269,10 +335,11 @@ def check_coverage(scene):
     """Raise unless some cell is open (masks that cover every cell leave
     nothing to simulate).  Row strips, so a big lattice needs little memory;
     it stops at the first strip with an open cell."""
-    _, ny, nx = scene.shape
-    strip = max(1, 4_000_000 // max(nx, 1))
+    nz, ny, nx = scene.shape
+    strip = max(1, 4_000_000 // max(nx * nz, 1))
     for y0 in range(0, ny, strip):
-        if not wall_rows(scene.masks, scene.shape, np.arange(y0, min(ny, y0 + strip)), np.arange(nx)).all():
+        if not wall_cells(scene.masks, scene.shape, np.arange(nz), np.arange(y0, min(ny, y0 + strip)),
+                          np.arange(nx)).all():
             return
     raise SceneError(f"{scene.source}: [[mask]] the masks cover every cell of the domain: nothing is left to "
                      f"simulate")

@@ -114,7 +114,8 @@ def _run(scene, folder, ckpt_folder, comm, log, restart, stop_after, overwrite):
     if rank == 0:
         length = (f"until rest (no change for {scene.rest_steps} steps), at most {scene.steps} steps"
                   if until_rest else f"{scene.steps} steps")
-        log(f"hgd-mpi: {scene.source}: {scene.shape[2]} x {scene.shape[1]} cells x M = {scene.M}, "
+        log(f"hgd-mpi: {scene.source}: {scene.shape[2]} x {scene.shape[1]}"
+            + (f" x {scene.shape[0]}" if scene.ndim == 3 else "") + f" cells x M = {scene.M}, "
             f"{sim.decomp.describe()}, dt = {scene.dt:.4g} s, {length} "
             f"({scene.summary_text(3)})"
             + (f"; restarted from {source} at step {start_step}" if source else ""))

@@ -4,7 +4,8 @@ in order, halo exchanges, shared fields, and gathering global fields.
 A step runs the sub-steps of the mechanisms the scene names, ordered by
 sub-step id (mechanisms/): void migration 0-1 (y pairs, each block of
 k-layers on its own random parity), 2-3 (x pairs, the parity order drawn
-per step), the grain-pair sweep of segregation and mixing 8-9 (like 0-1),
+per step), 4-5 (z pairs in 3-D, likewise; whether they run before or
+after the x pairs is drawn per step too), the grain-pair sweep of segregation and mixing 8-9 (like 0-1),
 crushing 20, outlet 30; the stress field -1, before all of them.  A pair
 sub-step is preceded by a halo exchange on the sides where one of its pairs
 straddles the block boundary; a column sub-step needs none.  Shared fields
@@ -27,6 +28,11 @@ from .initial import fill_initial
 from .kernels.stats import column_stats
 from .masks import local_wall
 from .rng import seed_key, step_bit
+
+
+# rng.step_bit's tag of the per-step draw of the order of the x and z sweeps
+# (tags 0-2 are the parity bits of the axes).
+AXIS_ORDER_TAG = 3
 
 
 class ProbabilityError(RuntimeError):
@@ -112,6 +118,14 @@ class Simulation:
         for sub_id in sorted(owners):
             sub, name = owners[sub_id]
             self.sweeps.append(_Sweep(sub, self.mechanisms[name], self._pair_layouts(sub)))
+        # 3-D: the same sweeps with the z pair sub-steps moved before the x
+        # ones, taken in the steps whose axis-order bit is 1 (None in 2-D).
+        lateral = [i for i, s in enumerate(self.sweeps) if s.substep.flip and s.substep.axis in (0, 2)]
+        self._z_first = None
+        if {self.sweeps[i].substep.axis for i in lateral} == {0, 2}:
+            self._z_first = list(self.sweeps)
+            for i, s in zip(lateral, sorted((self.sweeps[i] for i in lateral), key=lambda s: s.substep.axis != 0)):
+                self._z_first[i] = s
 
     def _pair_layouts(self, sub):
         """{parity: (pairs, need low halo, need high halo)} for the parities
@@ -203,7 +217,10 @@ class Simulation:
             # Counts may have been set from outside between steps.
             self.counts_changed()
             p_max = 0.0
-            for sweep in self.sweeps:
+            sweeps = self.sweeps
+            if self._z_first is not None and step_bit(self.key[0], self.key[1], step, AXIS_ORDER_TAG):
+                sweeps = self._z_first
+            for sweep in sweeps:
                 pairs, need_low, need_high = sweep.layouts[self._parity(sweep.substep)]
                 if pairs is not None:
                     self._refresh_halo(sweep.substep.axis, need_low, need_high)

@@ -142,4 +142,5 @@ class CartesianDecomposition:
 
     def describe(self):
         grid = "x".join(str(self.dims[a]) for a in (2, 1, 0) if self.shape[a] > 1)
-        return f"{self.size} rank(s), process grid {grid or '1'} (x by y)"
+        axes = " by ".join(AXIS_NAMES[a] for a in (2, 1, 0) if self.shape[a] > 1) if self.shape[0] > 1 else "x by y"
+        return f"{self.size} rank(s), process grid {grid or '1'} ({axes})"

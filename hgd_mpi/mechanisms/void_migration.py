@@ -22,8 +22,10 @@ holds (docs/model.md, "Void migration").
     [physics] nu_cs
 
 Sub-steps 0, 1: y pairs, each block of four k-layers on a parity drawn per
-step (first one parity, then the other); 2, 3: x pairs (2-D), the order of
-the two parities drawn per step.
+step (first one parity, then the other); 2, 3: x pairs (2-D, 3-D), the
+order of the two parities drawn per step; 4, 5: z pairs (3-D) likewise.
+In 3-D the Simulation also draws per step whether the z pair sub-steps
+run before the x ones (docs/model.md, "Three dimensions").
 """
 import math
 
@@ -39,7 +41,7 @@ from ..rng import STREAM_MOVE
 from ..schema import Key, SceneError
 from .base import BOTH, Mechanism, SubStep
 
-Y_AXIS, X_AXIS = 1, 2
+Z_AXIS, Y_AXIS, X_AXIS = 0, 1, 2
 _TAG_WIDE_UP, _TAG_WIDE_DOWN = 21, 22
 
 
@@ -271,10 +273,13 @@ class VoidMigration(Mechanism):
 
     @classmethod
     def rates(cls, scene):
-        """A void can be filled from above and from both sides: the group
-        bound is P_up + 2 P_lat <= P_stab."""
+        """A void can be filled from above and from both sides (2-D), or
+        from four sides (3-D): the group bound is P_up + 2 P_lat <= P_stab
+        (P_up + 4 P_lat in 3-D)."""
         up, lat = cls.up_and_lateral_rates(scene)
-        return [("max P_up + 2 max P_lat", up, DRIFT, 1.0), ("max P_up + 2 max P_lat", lat, DIFFUSION, 2.0)]
+        sides = 4 if scene.ndim == 3 and scene.shape[0] > 1 else 2
+        group = f"max P_up + {sides} max P_lat"
+        return [(group, up, DRIFT, 1.0), (group, lat, DIFFUSION, float(sides))]
 
     @classmethod
     def reported_rates(cls, scene):
@@ -286,6 +291,8 @@ class VoidMigration(Mechanism):
         subs = [SubStep(0, STREAM_MOVE, Y_AXIS, BOTH), SubStep(1, STREAM_MOVE, Y_AXIS, BOTH)]
         if scene.shape[2] > 1:
             subs += [SubStep(2, STREAM_MOVE, X_AXIS, 0, flip=True), SubStep(3, STREAM_MOVE, X_AXIS, 1, flip=True)]
+        if scene.shape[0] > 1:
+            subs += [SubStep(4, STREAM_MOVE, Z_AXIS, 0, flip=True), SubStep(5, STREAM_MOVE, Z_AXIS, 1, flip=True)]
         return subs
 
     # ---------------------------------------------------------- a run
@@ -438,7 +445,7 @@ class VoidMigration(Mechanism):
         d = self.sim.decomp
         owned = d.owned_slices()
         self.cell_caps[owned] = self.law.of_pressure(mean_pressure(field["sigma_yy"], field["sigma_xx"]))
-        for axis in (Y_AXIS, X_AXIS):
+        for axis in (Z_AXIS, Y_AXIS, X_AXIS):
             exchange_axis(self.cell_caps, d, axis, True, True)
 
     def apply(self, substep, step, pairs):
