@@ -6,7 +6,12 @@ angle of a deposit"): what a run until rest reports next to repose_angle.
     surface_fit      a straight-line fit of h(x) over the flank of the
                      deposit: angle, fit range, misfit
 
-Pure numpy on the global nu field (ny, nx), run on one rank; it never
+    surface_height_map  3-D: h(x, z) of every column of a (nz, ny, nx) field
+    heap_fit         3-D: the flanks of a heap, h against distance from its
+                     peak along x and z through the peak, along the
+                     diagonals, and against the radial distance
+
+Pure numpy on the global nu field (ny, nx) or (nz, ny, nx), run on one rank; it never
 raises on a field it cannot fit (an empty or flat deposit) but says why,
 so a caller on rank 0 can hand the answer to the other ranks.
 """
@@ -77,3 +82,62 @@ def surface_fit(nu, nu_cs, dx, low=FIT_LOW, high=FIT_HIGH):
                x_range=[float(x[cols[0]]), float(x[cols[-1]])], columns=int(cols.size), fitted=cols.tolist(),
                misfit=float(np.sqrt(np.mean(residual ** 2)) / dx))
     return out
+
+
+def surface_height_map(nu, nu_cs, dy):
+    """surface_heights of every column of a 3-D field nu (nz, ny, nx):
+    (nz, nx) heights [m]."""
+    nu = np.asarray(nu, dtype=np.float64)
+    return np.stack([surface_heights(nu[z], nu_cs, dy) for z in range(nu.shape[0])])
+
+
+def _line_fit(r, h, low, high):
+    """Least-squares h = a + b r over the points with h strictly between
+    low and high times the highest: (angle in degrees, points fitted)."""
+    top = h.max() if h.size else 0.0
+    keep = (h > low * top) & (h < high * top)
+    if keep.sum() < 3 or np.ptp(r[keep]) == 0:
+        return math.nan, int(keep.sum())
+    b, _ = np.polyfit(r[keep], h[keep], 1)
+    return math.degrees(math.atan(abs(b))), int(keep.sum())
+
+
+def heap_fit(nu, nu_cs, dx, low=FIT_LOW, high=FIT_HIGH):
+    """The flank angles of a heap in a 3-D field nu (nz, ny, nx).  The
+    lateral moves act along x and z (docs/model.md, "Three dimensions"), so
+    neighbouring columns along x or z rest q = cap tan(phi) grains apart and
+    a heap's flank along an axis has the slope tan(phi); along a diagonal,
+    where each step is one x and one z neighbour, the height can fall up to
+    twice as fast over sqrt(2) cells.  Returns a dict: peak (iz, ix), axis
+    (the mean of the four flanks along +-x and +-z through the peak,
+    degrees) with each flank's angle, diagonal (the same along the four
+    diagonals, distance in cells sqrt(2) per step), radial (one line fit of
+    every column's height against its distance from the peak), columns
+    (the points the radial fit took), heights (nz, nx) [m].  Each fit takes
+    the points whose height lies strictly between low and high times the
+    peak's (as surface_fit); NaN where fewer than 3 do."""
+    h = surface_height_map(nu, nu_cs, dx)
+    nz, nx = h.shape
+    # The peak: the centroid of the columns within a cell of the highest.
+    top = h.max()
+    iz, ix = np.nonzero(h >= top - dx)
+    pz, px = int(round(iz.mean())), int(round(ix.mean()))
+    flanks = {}
+    for name, (sz, sx) in {"+x": (0, 1), "-x": (0, -1), "+z": (1, 0), "-z": (-1, 0),
+                           "+x+z": (1, 1), "+x-z": (-1, 1), "-x+z": (1, -1), "-x-z": (-1, -1)}.items():
+        steps = []
+        k = 0
+        while 0 <= pz + k * sz < nz and 0 <= px + k * sx < nx:
+            steps.append(k)
+            k += 1
+        k = np.array(steps)
+        line = h[pz + k * sz, px + k * sx]
+        flanks[name], _ = _line_fit(k * dx * math.hypot(sz, sx), line, low, high)
+    Z, X = np.meshgrid(np.arange(nz), np.arange(nx), indexing="ij")
+    r = np.hypot(Z - pz, X - px).ravel() * dx
+    radial, columns = _line_fit(r, h.ravel(), low, high)
+    axis = [flanks[k] for k in ("+x", "-x", "+z", "-z")]
+    diagonal = [flanks[k] for k in ("+x+z", "+x-z", "-x+z", "-x-z")]
+    return {"peak": (pz, px), "axis": float(np.nanmean(axis)) if np.isfinite(axis).any() else math.nan,
+            "diagonal": float(np.nanmean(diagonal)) if np.isfinite(diagonal).any() else math.nan,
+            "flanks": flanks, "radial": radial, "columns": columns, "heights": h}

@@ -1,4 +1,4 @@
-"""PNG maps (2-D) and profiles (1-D) of solid fraction and mean size, made
+"""PNG maps (2-D), slices and surface height maps (3-D) and profiles (1-D) of solid fraction and mean size, made
 on one rank from the finished HDF5 file; maps of the [output] fields
 (velocity as arrows over the solid fraction, swap rate, shear rate,
 stress); the deposit of a run at rest with its fitted free surface
@@ -35,7 +35,9 @@ def make_plots(h5_path, out_dir, most=6):
         frames = _frames(n, most)
         fields = (("nu", "solid fraction ν", "", 1.0, dict(vmin=0.0, vmax=1.0, cmap="viridis")),
                   ("mean_size", "mean grain size s̄", "mm", 1e3, dict(cmap="plasma")))
-        if nx > 1:
+        if nz > 1:
+            written += _plots_3d(f, frames, out_dir, plt, fields)
+        elif nx > 1:
             extent = (0, nx * dx, 0, ny * dx)
             for name, label, unit, scale, style in fields:
                 data = f[name]
@@ -74,6 +76,61 @@ def make_plots(h5_path, out_dir, most=6):
             plt.close(fig)
             written.append(path)
             written += _field_profiles(f, n, frames, out_dir, plt)
+    return written
+
+
+def _plots_3d(f, frames, out_dir, plt, fields):
+    """3-D: for each frame, nu and mean size on the vertical mid-plane
+    z = nz/2 (x-y) and the horizontal mid-plane y = ny/2 (x-z), side by
+    side (slice_NAME_NNNN.png), and the free-surface height of every (x, z)
+    column (surface_NNNN.png; the height where nu, read from the top, falls
+    to nu_cs / 2: deposit.surface_height_map)."""
+    from .deposit import surface_height_map
+    written = []
+    dx = float(f.attrs["cell_size"])
+    nz, ny, nx = (int(v) for v in f.attrs["shape"])
+    times, steps = f["time"], f["step"]
+    zc, yc = nz // 2, ny // 2
+    for name, label, unit, scale, style in fields:
+        data = f[name]
+        for t in frames:
+            field = np.asarray(data[t], dtype=np.float64) * scale
+            if name == "mean_size":
+                finite = field[np.isfinite(field)]
+                if finite.size:
+                    style = dict(style, vmin=finite.min(), vmax=finite.max())
+            fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
+            img = ax.imshow(field[zc], origin="lower", extent=(0, nx * dx, 0, ny * dx),
+                            interpolation="nearest", **style)
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            ax.set_title(f"x-y plane z = {(zc + 0.5) * dx:.3g} m")
+            bx.imshow(field[:, yc, :], origin="lower", extent=(0, nx * dx, 0, nz * dx),
+                      interpolation="nearest", **style)
+            bx.set_xlabel("x [m]")
+            bx.set_ylabel("z [m]")
+            bx.set_title(f"x-z plane y = {(yc + 0.5) * dx:.3g} m")
+            fig.colorbar(img, ax=[ax, bx], label=label + (f" [{unit}]" if unit else ""), shrink=0.8)
+            fig.suptitle(f"{label}, t = {times[t]:.4g} s (step {steps[t]})")
+            path = out_dir / f"slice_{name}_{t:04d}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            written.append(path)
+    import tomllib
+    nu_cs = tomllib.loads(f.attrs["scene"]).get("physics", {}).get("nu_cs", 0.5)
+    for t in frames:
+        h = surface_height_map(np.asarray(f["nu"][t], dtype=np.float64), nu_cs, dx)
+        fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
+        img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest",
+                        cmap="terrain", vmin=0.0, vmax=ny * dx)
+        fig.colorbar(img, ax=ax, label="surface height [m] (ν = ν_cs/2)", shrink=0.8)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("z [m]")
+        ax.set_title(f"free-surface height, t = {times[t]:.4g} s (step {steps[t]})")
+        path = out_dir / f"surface_{t:04d}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
     return written
 
 
@@ -243,6 +300,50 @@ def plot_deposit(nu, fit, step, at_rest, path):
     ax.set_ylabel("y [m]")
     ax.set_title(title)
     ax.legend(fontsize="small", loc="upper right")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_heap(fit, phi, dx, step, at_rest, path):
+    """The heap of a 3-D run until rest: the free-surface height map (left)
+    and the heights against the distance from the peak along +-x, +-z and
+    the diagonals (right), with lines at repose_angle phi and at the
+    steepest diagonal slope the axis-wise gates allow (docs/model.md,
+    "Three dimensions").  fit: what deposit.heap_fit returns."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = np.asarray(fit["heights"])
+    nz, nx = h.shape
+    pz, px = fit["peak"]
+    state = "at rest" if at_rest else "not at rest"
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest", cmap="terrain")
+    fig.colorbar(img, ax=ax, label="surface height [m]", shrink=0.8)
+    ax.plot([(px + 0.5) * dx], [(pz + 0.5) * dx], "k+", ms=10)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_title("free-surface height (ν = ν_cs/2), + = peak")
+    Z, X = np.meshgrid(np.arange(nz), np.arange(nx), indexing="ij")
+    r = np.hypot(Z - pz, X - px) * dx
+    bx.plot(r.ravel(), h.ravel(), ".", color="0.75", ms=2, label="every column")
+    on_axis = (Z == pz) | (X == px)
+    on_diag = np.abs(Z - pz) == np.abs(X - px)
+    bx.plot(r[on_axis], h[on_axis], "o", mfc="none", color="tab:blue", ms=4,
+            label=f"along x and z: {fit['axis']:.1f}°")
+    bx.plot(r[on_diag], h[on_diag], "s", mfc="none", color="tab:red", ms=4,
+            label=f"along the diagonals: {fit['diagonal']:.1f}°")
+    top = float(h.max())
+    rs = np.linspace(0.0, top / math.tan(math.radians(phi)) if phi > 0 else r.max(), 2)
+    bx.plot(rs, top - math.tan(math.radians(phi)) * rs, "k--", lw=1, label=f"φ = {phi:g}°")
+    bx.set_ylim(0, top * 1.1 if top > 0 else 1.0)
+    bx.set_xlabel("distance from the peak [m]")
+    bx.set_ylabel("surface height [m]")
+    bx.set_title(f"radial line fit {fit['radial']:.1f}° over {fit['columns']} columns")
+    bx.legend(fontsize="small")
+    fig.suptitle(f"heap {state}, step {step}")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)

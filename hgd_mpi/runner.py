@@ -271,6 +271,19 @@ def _rest_summary(scene, sim, controller, start_step, comm, log):
         line += ("; surface angle not fitted: the scene has an outlet or masks, so the deposit is several "
                  "heaps, not one surface" + (" (the silo report below fits each corner heap)"
                                              if report == "silo" else ""))
+    elif scene.ndim == 3 and scene.runs("void_migration") and not several_heaps:
+        from .deposit import heap_fit
+        fields = sim.fields(root=0)
+        phy = scene.data["physics"]
+        fit = heap_fit(fields["nu"], phy["nu_cs"], scene.data["domain"]["cell_size"]) if comm.Get_rank() == 0 else None
+        fit = comm.bcast(fit, root=0)
+        out["surface"] = fit
+        out["phi"], out["cell_size"] = phy["repose_angle"], scene.data["domain"]["cell_size"]
+        line += (f"; heap flanks (free surface at nu = nu_cs/2, fitted from the peak at cell x = {fit['peak'][1]}, "
+                 f"z = {fit['peak'][0]}): along x and z {fit['axis']:.1f} deg (repose_angle phi = "
+                 f"{phy['repose_angle']:g} deg; " + ", ".join(f"{k} {fit['flanks'][k]:.1f}" for k in ("+x", "-x", "+z", "-z"))
+                 + f"), along the diagonals {fit['diagonal']:.1f} deg, radial line fit over {fit['columns']} columns "
+                 f"{fit['radial']:.1f} deg")
     elif scene.ndim == 2 and scene.runs("void_migration"):
         from .deposit import surface_fit
         fields = sim.fields(root=0)
@@ -305,7 +318,11 @@ def _plots_and_report(run, h5_path, folder, comm, log, rest=None):
             outflow_png = plot_outflow(h5_path, folder / "plots")      # with outlets only
             if outflow_png is not None:
                 written.append(outflow_png)
-            if rest is not None and rest["surface"] is not None:
+            if rest is not None and rest["surface"] is not None and "axis" in rest["surface"]:
+                from .plots import plot_heap           # 3-D
+                written.append(plot_heap(rest["surface"], rest["phi"], rest["cell_size"], rest["step"],
+                                         rest["at_rest"], folder / "plots" / "deposit.png"))
+            elif rest is not None and rest["surface"] is not None:
                 from .plots import plot_deposit
                 written.append(plot_deposit(rest["nu"], rest["surface"], rest["step"], rest["at_rest"],
                                             folder / "plots" / "deposit.png"))
