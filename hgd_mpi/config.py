@@ -114,9 +114,10 @@ CORE_SCHEMA = {
         "progress": Key("bool", True, "", "progress bar on rank 0"),
         "report": Key("choice", "none", "", "compare the run with its reference solution (1-D and 0-D "
                       "scenes, the hopper, the janssen silo; silo: the discharge rate of a 2-D silo and its "
-                      "velocity profiles against the kinematic model; plots and report.json)",
+                      "velocity profiles against the kinematic model; silo_3d: the discharge rate of a round 3-D silo; "
+                      "plots and report.json)",
                       choices=("none", "mixing", "segregation", "comminution", "profiles", "hopper", "janssen",
-                               "silo")),
+                               "silo", "silo_3d")),
     },
     "checkpoint": {
         "every_steps": Key("int", 0, "steps", "write a checkpoint every this many steps (0: never)",

@@ -981,3 +981,91 @@ def _plot_kinematic(fits, fitted, kin, nx, dx, result, out_dir):
 
 
 REPORTS.update(silo=silo_report)
+
+
+def deep_quarters(outflow, times, deep):
+    """The discharge rate W [grains/s] over each quarter of the deep period
+    (snapshots 0 .. deep-1, cut into four runs of whole snapshot
+    intervals), as the silo report takes them: (quarters, intervals per
+    quarter); no quarters when the deep period spans fewer than four."""
+    per_quarter = max(deep - 1, 0) // 4
+    quarters = []
+    if per_quarter >= 1:
+        for q in range(4):
+            a, b = q * per_quarter, (q + 1) * per_quarter
+            quarters.append(float((outflow[b] - outflow[a]) / (times[b] - times[a])))
+    return quarters, per_quarter
+
+
+def silo_3d_report(h5_path, out_dir):
+    """A round silo in 3-D (scene silo_3d; docs/model.md, "Three
+    dimensions"): W(t) from the outflow counter between snapshots, and its
+    steadiness while the silo is deep, as in the 2-D silo report: the fill
+    height (grains / (open cells of the bottom row x cap), cells) above
+    twice the silo's diameter (the widest run of open cells along x in the
+    bottom row), cut into four quarters of whole snapshot intervals, each
+    W against the 5 % criterion."""
+    import h5py
+    from .masks import global_wall
+    from .mechanisms.void_migration import smallest_count_at_or_above
+    with h5py.File(h5_path, "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        scene = load_scene(str(f.attrs["scene"]))
+        times = np.asarray(f["time"][:n])
+        outflow = np.asarray(f["outflow"][:n], dtype=np.float64)
+        grains = np.asarray(f["grains"][:n], dtype=np.float64)
+    nz, ny, nx = scene.shape
+    cap = smallest_count_at_or_above(scene.data["physics"]["nu_cs"], scene.M)
+    wall = global_wall(scene) if scene.masks else np.zeros(scene.shape, dtype=bool)
+    if wall.ndim == 2:
+        wall = np.broadcast_to(wall, scene.shape)
+    open_floor = int((~wall[:, 0, :]).sum())
+    diameter = int((~wall[nz // 2, 0, :]).sum())
+    height = grains / (open_floor * cap)
+    deep = int(np.sum(height > 2 * diameter))
+    quarters, per_quarter = deep_quarters(outflow, times, deep)
+    result = {"report": "silo_3d", "diameter_cells": diameter, "open_floor_cells": open_floor,
+              "deep_until_s": float(times[deep - 1]) if deep else 0.0, "criterion": 0.05,
+              "grains_start": float(grains[0]), "outflow_end": float(outflow[-1])}
+    if quarters:
+        mean = float(np.mean(quarters))
+        result.update({f"W_quarter_{q + 1}_grains_per_s": w for q, w in enumerate(quarters)})
+        result["W_quarter_spread"] = float(max(abs(w / mean - 1.0) for w in quarters))
+        result["W_steady"] = bool(result["W_quarter_spread"] <= 0.05)
+    print(f"silo_3d report: a round silo {diameter} cells across ({open_floor} open cells in the bottom row); "
+          f"deep (fill above {2 * diameter} cells) until t = {result['deep_until_s']:.4g} s")
+    for q, w in enumerate(quarters):
+        print(f"  quarter {q + 1}: W = {w:.1f} grains/s ({100 * (w / np.mean(quarters) - 1):+.1f} % of their mean)")
+    if quarters:
+        print(f"  largest difference from the mean {100 * result['W_quarter_spread']:.1f} %, criterion 5 %: "
+              f"{'steady' if result['W_steady'] else 'NOT steady'}")
+    else:
+        print("  the deep period spans fewer than four snapshot intervals: no quarters")
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    dt_snap = np.diff(times)
+    W = np.diff(outflow) / np.where(dt_snap > 0, dt_snap, np.nan)
+    ax.step(times[1:], W, where="pre", color="C0", lw=1, label="W between snapshots")
+    if deep:
+        ax.axvspan(0, times[deep - 1], color="0.9", label=f"deep period (fill > {2 * diameter} cells)")
+    for q, w in enumerate(quarters):
+        a, b = times[q * per_quarter], times[(q + 1) * per_quarter]
+        ax.plot([a, b], [w, w], "k-", lw=2, label="W per quarter" if q == 0 else None)
+    if quarters:
+        mean = np.mean(quarters)
+        ax.fill_between([times[0], times[4 * per_quarter]], 0.95 * mean, 1.05 * mean, color="C2", alpha=0.2,
+                        label="mean of the quarters ± 5 %")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("W [grains/s]")
+    ax.set_ylim(bottom=0)
+    ax.set_title("round silo discharge (3-D)" + (f": quarters within {100 * result['W_quarter_spread']:.1f} % "
+                                                 f"(criterion 5 %)" if quarters else ""))
+    ax.legend(fontsize="small", loc="upper right")
+    path = Path(out_dir) / "silo_3d_rate.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    result["plot"] = str(path)
+    return result
+
+
+REPORTS.update(silo_3d=silo_3d_report)

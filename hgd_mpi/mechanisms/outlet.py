@@ -24,6 +24,11 @@ at each snapshot) and written to the snapshot file's /outlets group:
     s_max; smaller grains count in the first class, larger in the last),
     grain_mass [kg] = rho_s cell_size^3 / M (a solid cell of a slab one cell
     thick), x, y (n_outlets, 2): the outlets' ranges.
+
+In 3-D an outlet is a box (x, y and z ranges, z by default the whole
+depth) or a disc: y range, centre = [x, z] and radius (fraction of the
+width), the cells whose centres lie within the radius of the vertical
+axis through centre (docs/model.md, "Three dimensions").
 """
 import bisect
 
@@ -39,9 +44,33 @@ N_CLASSES = 16          # size classes of the outflow's grading
 
 
 def outlet_cells(scene, out):
-    """((y first, stop), (x first, stop)) of an outlet's global cells."""
+    """((y first, stop), (x first, stop)) of an outlet's global cells (the
+    bounding box of a disc in x)."""
     _, ny, nx = scene.shape
+    if out["radius"] is not None:
+        return cells_in(out["y"], ny), cells_in(_disc_range(out, 0), nx)
     return cells_in(out["y"], ny), cells_in(out["x"], nx)
+
+
+def _disc_range(out, a):
+    """The fraction range [centre - radius, centre + radius] of a disc along
+    x (a = 0, the radius is a fraction of the width) in fractions of x."""
+    c, r = out["centre"][a], out["radius"]
+    return [max(0.0, c - r), min(1.0, c + r)]
+
+
+def outlet_mask(scene, out, gz, gx):
+    """bools (len(gz), len(gx)): the (z, x) columns of the outlet (3-D and
+    2-D; in 2-D gz = [0])."""
+    nz, _, nx = scene.shape
+    gz, gx = np.asarray(gz), np.asarray(gx)
+    if out["radius"] is not None:
+        dz = (gz + 0.5) - out["centre"][1] * nz
+        dx = (gx + 0.5) - out["centre"][0] * nx
+        return dz[:, None] ** 2 + dx[None, :] ** 2 <= (out["radius"] * nx) ** 2
+    (x0, x1) = cells_in(out["x"], nx)
+    (z0, z1) = cells_in(out["z"], nz) if out["z"] is not None else (0, nz)
+    return ((gz >= z0) & (gz < z1))[:, None] & ((gx >= x0) & (gx < x1))[None, :]
 
 
 def class_edges(scene):
@@ -73,6 +102,13 @@ class Outlet(Mechanism):
                         "(ascending; closed before the first)", lo=0.0, hi=1e12, length=tuple(range(1, 1025))),
         "states": Key("list", [], "", "the state from each time of `schedule` to the next",
                       choices=("open", "closed"), length=tuple(range(1, 1025))),
+        "z": Key("range", None, "fraction of depth", "3-D: ... and this z range (default the whole depth)",
+                 length=(2,), default_text="the whole depth", **FRACTION),
+        "centre": Key("list", None, "fraction of width, depth", "3-D disc outlet: its centre [x, z] "
+                      "(with radius, instead of x and z)", length=(2,), default_text="none", **FRACTION),
+        "radius": Key("float", None, "fraction of width", "3-D disc outlet: the cells whose centres lie within "
+                      "radius * nx cells of the vertical line through centre", lo=0.0, lo_open=True, hi=1.0,
+                      default_text="none"),
         "refill": Key("bool", False, "", "put removed grains back, with their sizes, on top: each into the "
                       "top open cell of a column drawn at random (steady-state studies)"),
     }
@@ -88,12 +124,26 @@ class Outlet(Mechanism):
         for n, out in enumerate(scene.data["outlet"]):
             where = f"{scene.source}: [outlet]" if isinstance(scene.raw["outlet"], dict) else \
                 f"{scene.source}: [[outlet]] table {n + 1}"
-            if out["x"] is None or out["y"] is None:
+            disc = out["radius"] is not None or out["centre"] is not None
+            if disc and (scene.ndim != 3 or out["radius"] is None or out["centre"] is None
+                         or out["x"] is not None or out["z"] is not None):
+                raise SceneError(f"{where} a disc outlet needs a 3-D domain and both centre = [x, z] and radius, "
+                                 f"without x or z ranges")
+            if out["z"] is not None and scene.ndim != 3:
+                raise SceneError(f"{where} z = {out['z']}: a {scene.ndim}-D domain has no z axis")
+            if out["refill"] and scene.ndim == 3:
+                raise SceneError(f"{where} refill = true is not available in 3-D yet (it rains the grains over "
+                                 f"the x columns of a 2-D domain); use refill = false")
+            if (out["x"] is None and not disc) or out["y"] is None:
                 raise SceneError(f"{where} needs both x and y ranges (fractions of the "
                                  f"width and height, e.g. x = [0.4, 0.6], y = [0.0, 0.1])")
             (y0, y1), (x0, x1) = outlet_cells(scene, out)
-            if x0 >= x1 or y0 >= y1:
-                raise SceneError(f"{where} x = {out['x']}, y = {out['y']} contains no cell centre")
+            nz = scene.shape[0]
+            if x0 >= x1 or y0 >= y1 or not outlet_mask(scene, out, np.arange(nz), np.arange(x0, x1)).any():
+                raise SceneError(f"{where} x = {out['x']}, y = {out['y']}"
+                                 + (f", z = {out['z']}" if out["z"] is not None else "")
+                                 + (f", centre = {out['centre']}, radius = {out['radius']}" if disc else "")
+                                 + " contains no cell centre")
             if len(out["schedule"]) != len(out["states"]):
                 raise SceneError(f"{where} schedule = {out['schedule']} and states = {out['states']} must "
                                  f"have the same length (one state per time)")
@@ -101,8 +151,10 @@ class Outlet(Mechanism):
                 raise SceneError(f"{where} schedule = {out['schedule']}: the times must be ascending "
                                  f"(each larger than the one before)")
             if scene.masks:
-                from ..masks import wall_rows
-                if wall_rows(scene.masks, scene.shape, np.arange(y0, y1), np.arange(x0, x1)).all():
+                from ..masks import wall_cells
+                gz, gx = np.arange(nz), np.arange(x0, x1)
+                walled = wall_cells(scene.masks, scene.shape, gz, np.arange(y0, y1), gx)
+                if (walled | ~outlet_mask(scene, out, gz, gx)[:, None, :]).all():
                     raise SceneError(f"{where} x = {out['x']}, y = {out['y']}: every cell of the outlet is "
                                      f"masked ([[mask]]), so no grain can reach it")
 
@@ -113,17 +165,21 @@ class Outlet(Mechanism):
     def __init__(self, sim):
         super().__init__(sim)
         sc, d, owned = self.scene, sim.decomp, sim.owned
-        _, ny, nx = sc.shape
+        nz, ny, nx = sc.shape
         self.outlets = sc.data["outlet"]
         n_out = len(self.outlets)
         cols, which, gids = [], [], []
+        my_z = np.arange(d.offset[0], d.offset[0] + d.local_shape[0])
         for o, out in enumerate(self.outlets):
             (y0, y1), (x0, x1) = outlet_cells(sc, out)
-            for gy in range(max(y0, d.offset[1]), min(y1, d.offset[1] + d.local_shape[1])):
-                for gx in range(max(x0, d.offset[2]), min(x1, d.offset[2] + d.local_shape[2])):
-                    cols.append((owned[0, 0], gy - d.offset[1] + owned[1, 0], gx - d.offset[2] + owned[2, 0]))
+            my_x = np.arange(max(x0, d.offset[2]), min(x1, d.offset[2] + d.local_shape[2]))
+            inside = outlet_mask(sc, out, my_z, my_x)
+            for gz, gx in zip(my_z[np.nonzero(inside)[0]], my_x[np.nonzero(inside)[1]]):
+                for gy in range(max(y0, d.offset[1]), min(y1, d.offset[1] + d.local_shape[1])):
+                    cols.append((gz - d.offset[0] + owned[0, 0], gy - d.offset[1] + owned[1, 0],
+                                 gx - d.offset[2] + owned[2, 0]))
                     which.append(o)
-                    gids.append(gy * nx + gx)
+                    gids.append((int(gz) * ny + gy) * nx + int(gx))
         self.columns = np.array(cols, dtype=np.int64).reshape(-1, 3)
         self.outlet_of = np.array(which, dtype=np.int64)
         self.gids = np.array(gids, dtype=np.uint64)
@@ -208,7 +264,8 @@ class Outlet(Mechanism):
 
     def snapshot_attrs(self):
         return {"class_edges": self.edges, "grain_mass": self.grain_mass,
-                "x": np.array([o["x"] for o in self.outlets]), "y": np.array([o["y"] for o in self.outlets])}
+                "x": np.array([o["x"] if o["x"] is not None else _disc_range(o, 0) for o in self.outlets]),
+                "y": np.array([o["y"] for o in self.outlets])}
 
     def _totals(self):
         return self.sim.decomp.comm.allreduce(self.by_class, op=MPI.SUM)
