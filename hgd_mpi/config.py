@@ -342,15 +342,15 @@ class Scene:
         self.shape = (nz, ny, nx)                     # (z, y, x)
         self.periodic = (dom["boundary_z"] == "periodic", dom["boundary_y"] == "periodic",
                          dom["boundary_x"] == "periodic")
+        if self.ndim < 3 and dom["boundary_z"] != "wall":
+            raise SceneError(f"{self.source}: [domain] boundary_z: a {self.ndim}-D scene has no z axis "
+                             f"(shape = [nx, ny, nz] makes it 3-D)")
         for axis, name, n in ((0, "boundary_z", nz), (1, "boundary_y", ny), (2, "boundary_x", nx)):
             if self.periodic[axis] and n % 2:
                 raise SceneError(f"{self.source}: [domain] {name} = \"periodic\" needs an even number "
                                  f"of cells along that axis (the pair sub-steps alternate), got {n}")
         if self.ndim == 1 and dom["boundary_x"] != "wall":
             raise SceneError(f"{self.source}: [domain] boundary_x: a 1-D scene has no x axis")
-        if self.ndim < 3 and dom["boundary_z"] != "wall":
-            raise SceneError(f"{self.source}: [domain] boundary_z: a {self.ndim}-D scene has no z axis "
-                             f"(shape = [nx, ny, nz] makes it 3-D)")
         grid = self.data["decomposition"]["grid"]
         if grid is not None:
             if len(grid) != self.ndim:

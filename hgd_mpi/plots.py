@@ -84,7 +84,8 @@ def _plots_3d(f, frames, out_dir, plt, fields):
     z = nz/2 (x-y) and the horizontal mid-plane y = ny/2 (x-z), side by
     side (slice_NAME_NNNN.png), and the free-surface height of every (x, z)
     column (surface_NNNN.png; the height where nu, read from the top, falls
-    to nu_cs / 2: deposit.surface_height_map)."""
+    to nu_cs / 2: deposit.surface_height_map; columns masked through their
+    whole height blank)."""
     from .deposit import surface_height_map
     written = []
     dx = float(f.attrs["cell_size"])
@@ -116,10 +117,15 @@ def _plots_3d(f, frames, out_dir, plt, fields):
             fig.savefig(path, dpi=110)
             plt.close(fig)
             written.append(path)
-    import tomllib
-    nu_cs = tomllib.loads(f.attrs["scene"]).get("physics", {}).get("nu_cs", 0.5)
+    from .config import load_scene
+    from .masks import global_wall
+    scene = load_scene(str(f.attrs["scene"]))
+    nu_cs = scene.data["physics"]["nu_cs"]
+    # Columns masked from top to bottom are walls, not empty ground: left blank.
+    walled = global_wall(scene).all(axis=1) if scene.masks else np.zeros((nz, nx), dtype=bool)
     for t in frames:
         h = surface_height_map(np.asarray(f["nu"][t], dtype=np.float64), nu_cs, dx)
+        h[walled] = np.nan
         fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
         img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest",
                         cmap="terrain", vmin=0.0, vmax=ny * dx)

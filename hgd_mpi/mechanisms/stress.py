@@ -70,6 +70,9 @@ class Stress(Mechanism):
         where = f"{scene.source}: [stress]"
         st = scene.data["stress"]
         model = st["model"]
+        if scene.ndim == 3:
+            raise SceneError(f"{where} the stress field is 2-D only (it works on the x-y plane); a 3-D scene "
+                             f"([domain] shape = [nx, ny, nz]) cannot have a [stress] section yet")
         if model != "lithostatic" and scene.ndim < 2:
             raise SceneError(f"{where} model = \"{model}\" needs a 2-D scene ([domain] shape = [nx, ny]): "
                              f"it carries stress to the side walls; a 1-D column has model = \"lithostatic\" only")

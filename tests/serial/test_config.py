@@ -90,7 +90,7 @@ def test_periodic_axis_needs_even_length():
 
 @pytest.mark.parametrize("sections,words", [
     ({"domain": {"shape": [0, 8]}}, ["shape", "[1,"]),
-    ({"domain": {"shape": [4, 4, 4]}}, ["shape", "1 or 2 numbers"]),
+    ({"domain": {"shape": [4, 4, 4, 4]}}, ["shape", "1–3 numbers"]),
     ({"domain": {"M": 1.5}}, ["M", "integer"]),
     ({"run": {"steps": -1}}, ["steps", "[0,"]),
     ({"physics": {"repose_angle": 90.0}}, ["repose_angle", "[0, 90)"]),

@@ -24,7 +24,10 @@ def test_key_table_prints_a_run_of_list_lengths_as_a_range():
     table = keys_markdown()
     assert "2–1024 numbers" in table
     assert " or 3 or " not in table
-    assert "| 1 or 2 numbers, each in [1, 2147483647] |" in table      # two lengths stay a choice
+    assert "| 1–3 numbers, each in [1, 2147483647] |" in table          # shape and grid: 1-D to 3-D
+    from hgd_mpi.schema import Key
+    two = Key("list", None, "cells", "", lo=1, hi=2**31 - 1, length=(1, 2))
+    assert two.range_text() == "1 or 2 numbers, each in [1, 2147483647]"   # two lengths stay a choice
 
 
 def test_readme_is_at_most_10_kib():

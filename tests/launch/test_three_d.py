@@ -1,0 +1,121 @@
+"""3-D lattices under real mpirun: byte-identical snapshots on 1, 2, 3, 4
+ranks and on the process grids 2x1x1, 1x1x2, 1x2x2 and 2x1x2 (x by y by
+z), with grains crossing every rank boundary along x, y and z; and the
+errors for a 3-D grid on a 2-D scene and for a 3-D-only key in 2-D."""
+import numpy as np
+import pytest
+
+from .mpijobs import hgd, mpirun, read_run, write_scene
+from .test_bad_input import GOOD, run_bad
+
+COMMON = """
+[run]
+steps = 120
+snapshot_every = 40
+seed = 20261215
+plots = false
+progress = false
+"""
+
+SCENES = {
+    # A round silo (cylinder mask) with a disc outlet, bidisperse, the
+    # default "surface" stability: gates at the surface and the mask, free
+    # bulk pairs along x and z inside the bed.
+    "round_silo": """
+[domain]
+shape = [10, 12, 8]
+M = 16
+[physics]
+nu_cs = 0.5
+repose_angle = 30.0
+alpha = 4.0
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.002]
+fractions = [0.5, 0.5]
+[initial]
+kind = "filled"
+nu = 0.5
+[[mask]]
+kind = "cylinder"
+centre = [0.5, 0.5]
+radius = 0.45
+[[mask]]
+kind = "box"
+x = [0.0, 0.3]
+y = [0.6, 0.8]
+z = [0.0, 0.4]
+[outlet]
+y = [0.0, 0.05]
+centre = [0.5, 0.5]
+radius = 0.2
+""",
+    # A column collapsing in a box periodic along x and z, the gradient gate.
+    "periodic_column": """
+[domain]
+shape = [8, 10, 6]
+M = 16
+boundary_x = "periodic"
+boundary_z = "periodic"
+[physics]
+stability = "gradient"
+nu_cs = 0.6
+repose_angle = 25.0
+alpha = 3.0
+[grains]
+distribution = "lognormal"
+s_min = 0.0005
+s_max = 0.003
+median = 0.001
+sigma = 0.5
+[initial]
+kind = "column"
+x = [0.0, 0.4]
+z = [0.6, 1.0]
+y = [0.0, 0.9]
+nu = 0.8
+""",
+}
+
+RUNS = {"round_silo": [(1, None), (2, None), (3, None), (4, None), (2, "2x1x1"), (2, "1x1x2"), (4, "1x2x2"),
+                        (4, "2x1x2")],
+        "periodic_column": [(1, None), (2, "1x1x2"), (4, "2x1x2")]}    # wraps along x and z across ranks
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_3d_byte_identical_on_any_rank_count_and_grid(name, tmp_path):
+    scene = write_scene(tmp_path / f"{name}.toml", SCENES[name] + COMMON)
+    results = {}
+    for ranks, grid in RUNS[name]:
+        out = tmp_path / f"out_{ranks}_{grid}"
+        args = hgd("run", scene, "--output", out) + (["--grid", grid] if grid else [])
+        r = mpirun(ranks, args)
+        assert r.returncode == 0, r.stderr[-3000:]
+        if grid:
+            assert f"process grid {grid} (x by y by z)" in r.stdout, r.stdout[-2000:]
+        results[(ranks, grid)] = read_run(out)
+    ref = results[(1, None)]
+    assert ref["lattice"].shape[1:4] == (int(name == "round_silo") * 2 + 6, 12 - 2 * (name != "round_silo"),
+                                          10 - 2 * (name != "round_silo"))
+    first, last = ref["lattice"][0], ref["lattice"][-1]
+    assert not np.array_equal(first, last)
+    # Grains moved along z: some (y, x) column of cells changed its count
+    # differently at different z (a 2-D motion would change every z alike).
+    change = (last > 0).sum(-1).astype(int) - (first > 0).sum(-1)
+    assert np.any(change != change[:1]), "no motion that depends on z"
+    if name == "round_silo":
+        assert ref["outflow"][-1] > 0
+    for key, res in results.items():
+        for field in ("lattice", "step", "grains", "outflow"):
+            assert res[field].dtype == ref[field].dtype
+            assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"
+
+
+def test_3d_grid_on_a_2d_scene(tmp_path):
+    message = run_bad(tmp_path, GOOD, "--grid", "2x1x1")
+    assert "grid = [2, 1, 1]" in message and "expected 2 number(s)" in message, message
+
+
+def test_3d_key_in_a_2d_scene(tmp_path):
+    message = run_bad(tmp_path, GOOD.replace("M = 10", "M = 10\nboundary_z = \"periodic\""))
+    assert "boundary_z" in message and "no z axis" in message, message
