@@ -3,6 +3,7 @@ simulated second and resident memory per lattice cell, on 1 and 2 ranks.
 
     python scaling/benchmark.py                 # both scenes, 1 and 2 ranks, 3 repeats
     python scaling/benchmark.py --scene dense --ranks 1 2 4 --repeat 5
+    python scaling/benchmark.py --scene dense_3d          # the 3-D dense bed
 
 Each measurement is a separate `mpirun -n R` job of this script in worker
 mode.  A worker compiles the kernels on a tiny scene first, records its
@@ -44,6 +45,9 @@ SCENES = {
     # The same with the stress field (propagation, computed every step):
     # its downward sweep runs rank after rank when the bed is split along y.
     "dense_stress": (dict(dense_bed(400), stress={"model": "propagation"}), 60, 5),
+    # The dense bed in 3-D: 200 x 100 x 200 cells, M = 50 (2 x 10^8 lattice
+    # cells), every column active; lateral pairs along x and z.
+    "dense_3d": (dict(dense_bed(200, 100, 50), domain={"shape": [200, 100, 200], "M": 50}), 10, 2),
 }
 DEFAULT_SCENES = ("collapse", "dense")      # what --scene all runs
 

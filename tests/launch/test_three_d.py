@@ -119,3 +119,19 @@ def test_3d_grid_on_a_2d_scene(tmp_path):
 def test_3d_key_in_a_2d_scene(tmp_path):
     message = run_bad(tmp_path, GOOD.replace("M = 10", "M = 10\nboundary_z = \"periodic\""))
     assert "boundary_z" in message and "no z axis" in message, message
+
+
+def test_3d_restart_on_another_grid_is_byte_identical(tmp_path):
+    """Stopped at step 60 on the grid 1x1x2, restarted on 2x1x2 (4 ranks):
+    the snapshots equal one uninterrupted run on one rank."""
+    scene = write_scene(tmp_path / "silo.toml", SCENES["round_silo"] + COMMON)
+    r = mpirun(1, hgd("run", scene, "--output", tmp_path / "ref"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = tmp_path / "out"
+    r = mpirun(2, hgd("run", scene, "--output", out, "--grid", "1x1x2", "--stop-after", "60"))
+    assert r.returncode == 3 and "stopped at step 60" in r.stdout, r.stderr[-3000:]
+    r = mpirun(4, hgd("run", scene, "--output", out, "--grid", "2x1x2", "--restart", out / "checkpoints"))
+    assert r.returncode == 0 and "at step 60" in r.stdout, r.stderr[-3000:]
+    ref, res = read_run(tmp_path / "ref"), read_run(out)
+    for field in ("lattice", "step", "grains", "outflow"):
+        assert res[field].tobytes() == ref[field].tobytes(), field
