@@ -474,6 +474,13 @@ class Scene:
         """[run] until = "rest": the rest window K (rest_steps), given or
         derived from the slowest void-migration rate."""
         run = self.data["run"]
+        # The reports read the x-y plane of 1-D and 2-D scenes; silo_3d is the 3-D one.
+        if (self.ndim == 3) != (run["report"] == "silo_3d") and run["report"] != "none":
+            raise SceneError(f"{self.source}: [run] report = \"{run['report']}\" "
+                             + ("is for 1-D and 2-D scenes; a 3-D scene has report = \"silo_3d\" or \"none\""
+                                if self.ndim == 3 else "needs a 3-D scene ([domain] shape = [nx, ny, nz])"))
+        if run["report"] == "silo_3d" and not self.runs("outlet"):
+            raise SceneError(f"{self.source}: [run] report = \"silo_3d\" measures the outflow: it needs an [outlet]")
         self.rest_steps = None
         if run["until"] != "rest":
             return
