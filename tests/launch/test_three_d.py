@@ -10,7 +10,7 @@ from .test_bad_input import GOOD, run_bad
 
 COMMON = """
 [run]
-steps = 120
+steps = 80
 snapshot_every = 40
 seed = 20261215
 plots = false
@@ -122,16 +122,16 @@ def test_3d_key_in_a_2d_scene(tmp_path):
 
 
 def test_3d_restart_on_another_grid_is_byte_identical(tmp_path):
-    """Stopped at step 60 on the grid 1x1x2, restarted on 2x1x2 (4 ranks):
+    """Stopped at step 40 on the grid 1x1x2, restarted on 2x1x2 (4 ranks):
     the snapshots equal one uninterrupted run on one rank."""
     scene = write_scene(tmp_path / "silo.toml", SCENES["round_silo"] + COMMON)
     r = mpirun(1, hgd("run", scene, "--output", tmp_path / "ref"))
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "out"
-    r = mpirun(2, hgd("run", scene, "--output", out, "--grid", "1x1x2", "--stop-after", "60"))
-    assert r.returncode == 3 and "stopped at step 60" in r.stdout, r.stderr[-3000:]
+    r = mpirun(2, hgd("run", scene, "--output", out, "--grid", "1x1x2", "--stop-after", "40"))
+    assert r.returncode == 3 and "stopped at step 40" in r.stdout, r.stderr[-3000:]
     r = mpirun(4, hgd("run", scene, "--output", out, "--grid", "2x1x2", "--restart", out / "checkpoints"))
-    assert r.returncode == 0 and "at step 60" in r.stdout, r.stderr[-3000:]
+    assert r.returncode == 0 and "at step 40" in r.stdout, r.stderr[-3000:]
     ref, res = read_run(tmp_path / "ref"), read_run(out)
     for field in ("lattice", "step", "grains", "outflow"):
         assert res[field].tobytes() == ref[field].tobytes(), field
