@@ -36,6 +36,8 @@ SHRINK = {
     "silo": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]}, "run": {"steps": 300}},
     "silo_reference": {"domain": {"shape": [16, 24], "M": 20}, "outlet": {"x": [0.35, 0.65], "y": [0.0, 0.05]},
                        "run": {"steps": 300}},
+    "collapse_3d": {"domain": {"shape": [12, 10, 12], "M": 16}, "run": {"steps": 200}},
+    "silo_3d": {"domain": {"shape": [10, 24, 10], "M": 12}, "outlet": {"y": [0.0, 0.05]}, "run": {"steps": 200}},
 }
 
 # Mechanism combinations the shipped scenes do not cover.
