@@ -18,6 +18,7 @@ def read_outflow(h5_path):
         out = {name: np.asarray(g[name][:n]) for name in g}
         out.update({name: np.asarray(v) for name, v in g.attrs.items()})
         out["time"] = np.asarray(f["time"][:n])
+        out["shape"] = np.asarray(f.attrs["shape"])
     return out
 
 
@@ -42,7 +43,9 @@ def plot_outflow(h5_path, out_dir):
             cumulative = np.concatenate([[0.0], np.cumsum(total) / total.sum()])
             bx.semilogx(edges * 1e3, cumulative, "o-", ms=3, label=f"outlet {o + 1}: {int(total.sum())} grains")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("discharge rate W [kg/s per cell of depth]")
+    three_d = int(data["shape"][0]) > 1
+    # 2-D: a slab one cell deep (the grain mass is rho_s dx^3 / M); 3-D: the whole outlet.
+    ax.set_ylabel("discharge rate W [kg/s]" if three_d else "discharge rate W [kg/s per cell of depth]")
     ax.set_title("W(t): mass out per snapshot interval")
     ax.set_ylim(bottom=0)
     ax.legend(fontsize="small")

@@ -99,7 +99,10 @@ def _plots_3d(f, frames, out_dir, plt, fields):
             if name == "mean_size":
                 finite = field[np.isfinite(field)]
                 if finite.size:
-                    style = dict(style, vmin=finite.min(), vmax=finite.max())
+                    lo, hi = float(finite.min()), float(finite.max())
+                    if hi - lo < 1e-9 * max(abs(hi), 1.0):      # one size: a range around it, on both panels
+                        lo, hi = 0.95 * lo, 1.05 * hi
+                    style = dict(style, vmin=lo, vmax=hi)
             fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
             img = ax.imshow(field[zc], origin="lower", extent=(0, nx * dx, 0, ny * dx),
                             interpolation="nearest", **style)
@@ -128,7 +131,7 @@ def _plots_3d(f, frames, out_dir, plt, fields):
         h[walled] = np.nan
         fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
         img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest",
-                        cmap="terrain", vmin=0.0, vmax=ny * dx)
+                        cmap="viridis", vmin=0.0, vmax=ny * dx)
         fig.colorbar(img, ax=ax, label="surface height [m] (ν = ν_cs/2)", shrink=0.8)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]")
@@ -326,7 +329,7 @@ def plot_heap(fit, phi, dx, step, at_rest, path):
     pz, px = fit["peak"]
     state = "at rest" if at_rest else "not at rest"
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
-    img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest", cmap="terrain")
+    img = ax.imshow(h, origin="lower", extent=(0, nx * dx, 0, nz * dx), interpolation="nearest", cmap="viridis")
     fig.colorbar(img, ax=ax, label="surface height [m]", shrink=0.8)
     ax.plot([(px + 0.5) * dx], [(pz + 0.5) * dx], "k+", ms=10)
     ax.set_xlabel("x [m]")
