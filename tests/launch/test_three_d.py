@@ -1,7 +1,10 @@
 """3-D lattices under real mpirun: byte-identical snapshots on 1, 2, 3, 4
 ranks and on the process grids 2x1x1, 1x1x2, 1x2x2 and 2x1x2 (x by y by
 z), with grains crossing every rank boundary along x, y and z; and the
-errors for a 3-D grid on a 2-D scene and for a 3-D-only key in 2-D."""
+errors for a 3-D grid on a 2-D scene and for a 3-D-only key in 2-D; a
+restart on another grid; the angle of the collapse_3d heap."""
+import math
+
 import numpy as np
 import pytest
 
@@ -135,3 +138,21 @@ def test_3d_restart_on_another_grid_is_byte_identical(tmp_path):
     ref, res = read_run(tmp_path / "ref"), read_run(out)
     for field in ("lattice", "step", "grains", "outflow"):
         assert res[field].tobytes() == ref[field].tobytes(), field
+
+
+def test_collapse_3d_rests_at_phi_along_x_and_z(tmp_path):
+    """The shipped collapse_3d at 28 x 16 x 28 on 2 ranks: the heap's flanks
+    along x and z through its peak lie within 1 degree of repose_angle (30),
+    and the diagonals are steeper (the axis-wise gates: docs/model.md §12)."""
+    import re
+    r = mpirun(2, hgd("run", "collapse_3d", "--set", "domain.shape=[28,16,28]", "--no-plots", "--no-progress",
+                      "--output", tmp_path / "out"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "at rest at step" in r.stdout, r.stdout[-2000:]
+    axis = float(re.search(r"along x and z ([0-9.]+) deg", r.stdout).group(1))
+    diagonal = float(re.search(r"along the diagonals ([0-9.]+) deg", r.stdout).group(1))
+    flanks = [float(v) for v in re.search(r"\+x ([0-9.]+), -x ([0-9.]+), \+z ([0-9.]+), -z ([0-9.]+)\)",
+                                          r.stdout).groups()]
+    assert abs(axis - 30.0) <= 1.0, r.stdout[-2000:]
+    assert all(abs(f - 30.0) <= 1.5 for f in flanks), flanks
+    assert 30.0 + 3.0 < diagonal <= math.degrees(math.atan(math.sqrt(2) * math.tan(math.radians(30.0)))) + 1.0
