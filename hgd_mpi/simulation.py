@@ -5,8 +5,8 @@ A step runs the sub-steps of the mechanisms the scene names, ordered by
 sub-step id (mechanisms/): void migration 0-1 (y pairs, each block of
 k-layers on its own random parity), 2-3 (x pairs, the parity order drawn
 per step), 4-5 (z pairs in 3-D, likewise; whether they run before or
-after the x pairs is drawn per step too), the grain-pair sweep of segregation and mixing 8-9 (like 0-1),
-crushing 20, outlet 30; the stress field -1, before all of them.  A pair
+after the x pairs is drawn per step too), the grain-pair sweep of
+segregation and mixing 8-9 (like 0-1), crushing 20, outlet 30; the stress field -1, before all of them.  A pair
 sub-step is preceded by a halo exchange on the sides where one of its pairs
 straddles the block boundary; a column sub-step needs none.  Shared fields
 (the row profile: solid fraction of every global row and the lithostatic
