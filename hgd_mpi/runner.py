@@ -115,7 +115,8 @@ def _run(scene, folder, ckpt_folder, comm, log, restart, stop_after, overwrite):
     if rank == 0:
         length = (f"until rest (no change for {scene.rest_steps} steps), at most {scene.steps} steps"
                   if until_rest else f"{scene.steps} steps")
-        log(f"hgd-mpi: {scene.source}: {scene.shape[2]} x {scene.shape[1]} cells x M = {scene.M}, "
+        log(f"hgd-mpi: {scene.source}: {scene.shape[2]} x {scene.shape[1]}"
+            + (f" x {scene.shape[0]}" if scene.ndim == 3 else "") + f" cells x M = {scene.M}, "
             f"{sim.decomp.describe()}, dt = {scene.dt:.4g} s, {length} "
             f"({scene.summary_text(3)})"
             + (f"; restarted from {source} at step {start_step}" if source else ""))
@@ -282,6 +283,19 @@ def _rest_summary(scene, sim, controller, start_step, comm, log):
         line += ("; surface angle not fitted: the scene has an outlet or masks, so the deposit is several "
                  "heaps, not one surface" + (" (the silo report below fits each corner heap)"
                                              if report == "silo" else ""))
+    elif scene.ndim == 3 and scene.runs("void_migration") and not several_heaps:
+        from .deposit import heap_fit
+        fields = sim.fields(root=0)
+        phy = scene.data["physics"]
+        fit = heap_fit(fields["nu"], phy["nu_cs"], scene.data["domain"]["cell_size"]) if comm.Get_rank() == 0 else None
+        fit = comm.bcast(fit, root=0)
+        out["surface"] = fit
+        out["phi"], out["cell_size"] = phy["repose_angle"], scene.data["domain"]["cell_size"]
+        line += (f"; heap flanks (free surface at nu = nu_cs/2, fitted from the peak at cell x = {fit['peak'][1]}, "
+                 f"z = {fit['peak'][0]}): along x and z {fit['axis']:.1f} deg (repose_angle phi = "
+                 f"{phy['repose_angle']:g} deg; " + ", ".join(f"{k} {fit['flanks'][k]:.1f}" for k in ("+x", "-x", "+z", "-z"))
+                 + f"), along the diagonals {fit['diagonal']:.1f} deg, radial line fit over {fit['columns']} columns "
+                 f"{fit['radial']:.1f} deg")
     elif scene.ndim == 2 and scene.runs("void_migration"):
         from .deposit import surface_fit
         fields = sim.fields(root=0)
@@ -320,7 +334,11 @@ def _plots_and_report(run, h5_path, folder, comm, log, rest=None):
             inflow_png = plot_inflow(h5_path, folder / "plots")        # with inlets only
             if inflow_png is not None:
                 written.append(inflow_png)
-            if rest is not None and rest["surface"] is not None:
+            if rest is not None and rest["surface"] is not None and "axis" in rest["surface"]:
+                from .plots import plot_heap           # 3-D
+                written.append(plot_heap(rest["surface"], rest["phi"], rest["cell_size"], rest["step"],
+                                         rest["at_rest"], folder / "plots" / "deposit.png"))
+            elif rest is not None and rest["surface"] is not None:
                 from .plots import plot_deposit
                 written.append(plot_deposit(rest["nu"], rest["surface"], rest["step"], rest["at_rest"],
                                             folder / "plots" / "deposit.png"))
