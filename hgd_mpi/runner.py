@@ -228,8 +228,9 @@ def _run(scene, folder, ckpt_folder, comm, log, restart, stop_after, overwrite):
     if sim.balancer.active:             # [run] balance (decomposition/balance.py)
         summary["balance"] = b = sim.balancer.summary()
         if rank == 0:
+            cuts_z = f" z {b['cuts_z']}" if scene.shape[0] > 1 else ""          # 3-D
             log(f"hgd-mpi: balance {b['mode']}: {b['moves']} move(s) in {b['seconds']:.2f} s, cuts x {b['cuts_x']} "
-                f"y {b['cuts_y']}; imbalance (max / mean) estimated {b['estimated_imbalance']:.3f}, "
+                f"y {b['cuts_y']}{cuts_z}; imbalance (max / mean) estimated {b['estimated_imbalance']:.3f}, "
                 f"measured {b['measured_imbalance']:.3f}")
     if rank == 0:
         log(f"hgd-mpi: done in {summary['wall_seconds']:.1f} s ({summary['step_seconds']:.1f} s stepping, "

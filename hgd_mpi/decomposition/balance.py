@@ -324,5 +324,5 @@ class Balancer:
         return {"mode": self.mode, "moves": self.moves, "checks": self.checks,
                 "estimated_imbalance": estimated_imbalance(sim),
                 "measured_imbalance": measured_imbalance(d.comm, sim.busy_seconds),
-                "cuts_x": list(d.cuts[2]), "cuts_y": list(d.cuts[1]),
+                "cuts_x": list(d.cuts[2]), "cuts_y": list(d.cuts[1]), "cuts_z": list(d.cuts[0]),
                 "seconds": d.comm.allreduce(sim.balance_seconds, op=MPI.MAX)}

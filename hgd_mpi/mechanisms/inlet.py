@@ -190,6 +190,10 @@ class Inlet(Mechanism):
         from ..config import _check_grains, size_range
         for n, inlet in enumerate(scene.data["inlet"]):
             where = _where(scene, n)
+            if scene.shape[0] > 1:
+                # The targets are (y, x) cells of one plane: not yet built along z.
+                raise SceneError(f"{where}: inlets are not available in 3-D yet (a 2-D or 1-D scene, "
+                                 f"shape = [nx, ny])")
             if inlet["grains"] is None:
                 inlet["grains"] = dict(scene.data["grains"])
             else:

@@ -178,3 +178,10 @@ def test_an_inlet_inside_a_mask_is_an_error():
         inlet.pop(key)
         with pytest.raises(SceneError, match=f"missing required key '{key}'"):
             load_scene(scene([inlet]))
+
+
+def test_an_inlet_in_a_3d_scene_is_an_error():
+    data = scene([{"mode": "pour", "x": [0.4, 0.6], "mass_rate": 0.1}])
+    data["domain"]["shape"] = list(data["domain"]["shape"]) + [6]
+    with pytest.raises(SceneError, match=r"\[\[inlet\]\] table 1: inlets are not available in 3-D"):
+        load_scene(data)
