@@ -193,6 +193,29 @@ class Stress(Mechanism):
     def lattice_replaced(self):
         self.field = None
 
+    def state(self):
+        """The held field, as global arrays (the blocks gathered on every
+        rank), when it is held between computations (every > 1): a
+        restart at a step that is not a multiple of `every` reads what an
+        unbroken run reads."""
+        if self.every == 1 or self.field is None:
+            return {}
+        d = self.sim.decomp
+        out = {}
+        for name, local in self.field.items():
+            whole = np.zeros(self.scene.shape[1:])
+            for slices, part in d.comm.allgather((d.global_slices()[1:], local[0])):
+                whole[slices] = part
+            out["held_" + name] = whole
+        return out
+
+    def load_state(self, state):
+        held = {key[len("held_"):]: value for key, value in state.items() if key.startswith("held_")}
+        if held:
+            mine = self.sim.decomp.global_slices()[1:]
+            self.field = {name: np.ascontiguousarray(np.asarray(value, dtype=np.float64)[mine])[None]
+                          for name, value in held.items()}
+
     def apply(self, substep, step, pairs):
         if self.field is None or int(step) % self.every == 0:
             self.field = self.compute()
