@@ -16,18 +16,24 @@ a grain above q on a flank at phi, and without the allowance the pairs
 across it would erode that flank below phi (measured: 28.5 deg along the
 axes for 30).  With S the pair's own window difference the pair moves while
 
-    |S| > T_eff(g),  T_eff(g) = floor((g+1) q') - floor(g q'),
+    |S| > T_eff(g),  T_eff(g) = floor(g q + q') - floor(g q),
     q' = q |S| / sqrt(S^2 + c^2),
 
 that is while S^2 + c^2 > q^2 (the slope's magnitude exceeds tan(phi)),
 and at most down to q': the slope is brought back to tan(phi) along its
 own direction, as a flow down the steepest descent would, rather than
 by this component alone (which would level a pair beside a steep face
-across it, and leave the heap below phi).  T_eff is the staircase of
-T(g) with q' for q (g the pair's global index along its axis), so that a
-run of pairs at the same q' rests at q' per pair on average, as the pairs
-of an axis do at q; with D = 0 it is T(g), bit for bit.  A z pair reads
-the x-differences alike.  Everything is read from the counts at the start
+across it, and leave the heap below phi).  T_eff is T(g) = floor((g+1) q)
+- floor(g q) with its step q shortened to q' from the pair's own edge
+floor(g q) (g the pair's global index along its axis): T(g) - 1 <= T_eff
+<= T(g) while q' > q - 1, with the lowered pairs (q - q' of them per
+pair) as frequent near the g = 0 wall as far from it, so a run of pairs
+at the same q' rests at q' per pair on average; with D = 0 it is T(g),
+bit for bit.  (The staircase floor((g+1) q') - floor(g q') from g = 0
+drifts from T(g) by g (q - q') grains along the axis, and raises or
+lowers pairs far from the wall by a grain in a pattern that is the same
+in every run: docs/model.md section 12.)  A z pair reads the
+x-differences alike.  Everything is read from the counts at the start
 of the sub-step and computed in the same floating point operations
 everywhere, so the result is the same on every rank.
 """
@@ -94,4 +100,9 @@ def cross_threshold(threshold, diff, g, q, delta, wide, wall_rows, has_wall, val
     if cross == 0.0:
         return threshold
     q_eff = q * abs(diff) / math.sqrt(diff * diff + cross * cross)
-    return np.int64(math.floor((g + 1) * q_eff + 1e-9)) - np.int64(math.floor(g * q_eff + 1e-9))
+    # The staircase of T(g) advanced by q_eff from the pair's own step
+    # floor(g q): anchored at the pair, so T_eff <= T(g), not at g = 0,
+    # where a step g q_eff drifts from g q by g (q - q_eff) and the far
+    # side of the domain would get thresholds unrelated to its T(g).
+    step = math.floor(g * q + 1e-9)
+    return np.int64(math.floor(g * q + q_eff + 1e-9)) - np.int64(step)

@@ -54,6 +54,10 @@ from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, uniform0
 
 LAYER_TAG = 0          # rng.layer_classes tag of the vertical void sub-steps
 from .columns import column_sum
+# Numba's disk cache keys a kernel on the text of its own file only: after
+# a change to an inlined helper of another file (cross_threshold) the cache
+# of lateral_substep is stale until this file changes too (or its entry in
+# NUMBA_CACHE_DIR is removed).
 from .cross_slope import cross_threshold
 
 _MASK32 = np.uint64(0xFFFFFFFF)
@@ -598,7 +602,8 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     the block and two more on each side along y (the gate reads two rows
     either side; beyond a wall they read as the floor below and empty
     above); cross = (q, valid): in 3-D (q = cap tan(phi) >= 0) the gate's
-    threshold falls with the slope across the pair (kernels/cross_slope.py;
+    threshold falls with the slope across the pair, from the pair's own
+    step of the table (kernels/cross_slope.py;
     wide must then be fresh in the halo on both sides across, edges
     included), q < 0 turns that off; walls = (wall, wall_rows): uint8, 1 for a masked cell, of the
     padded block and of wide's rows (empty arrays without masks): a pair

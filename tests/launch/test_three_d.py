@@ -159,10 +159,10 @@ def test_collapse_3d_rests_as_a_round_cone_at_phi(tmp_path):
     square pyramid with its diagonals 7 degrees above the axes:
     docs/model.md §12) and each of the four axis flanks, fitted over 9 or
     10 columns alone, within 1.5 degrees of phi.  Why an ensemble: one
-    seed's angles scatter by 0.1-0.2 degrees (standard deviation over six
-    seeds: axes 0.15, diagonals 0.23, radial 0.18) about means 0.8, 0.2 and
-    0.4 degrees below phi, so a single seed's axes can land 1.1 below
-    (seed 5); the mean of four has a standard error of 0.08-0.12."""
+    seed's angles scatter by 0.1-0.2 degrees (standard deviation over
+    seeds 1-16: axes 0.14, diagonals 0.23, radial 0.07) about means 0.8,
+    0.3 and 0.5 degrees below phi, so a single seed's axes can land 1.2
+    below (seed 8); the mean of four has a standard error of 0.04-0.12."""
     import re
 
     from hgd_mpi.scenes import find_scene

@@ -131,3 +131,94 @@ def test_3d_gate_holds_the_slope_magnitude_at_tan_phi(direction):
             if direction == 0.0:
                 assert t == thresholds[g]
             assert (diff <= t) == rests, (factor, g, diff, t)
+
+
+def test_a_cross_slope_only_lowers_the_threshold_at_any_distance_from_the_wall():
+    """T_eff of a pair with a slope across it (kernels/cross_slope.py) is
+    anchored at the pair's own step of the table: a cross slope lowers the
+    threshold T(g) by at most one grain while q' > q - 1, never raises it,
+    and the lowered pairs are as frequent far from the g = 0 wall as near
+    it (q - q' per pair).  Anchored at g = 0 instead (the staircase
+    floor((g+1) q') - floor(g q')), a pair g cells from the wall reads a
+    staircase shifted by g (q - q') grains from its T(g): up or down by a
+    grain at random, the same in every seed, and the flanks on the far
+    side of collapse_3d rested lower (docs/model.md §12)."""
+    from hgd_mpi.kernels.cross_slope import cross_threshold
+    from hgd_mpi.mechanisms.void_migration import CROSS_ROUNDING, repose_thresholds
+    cap, phi, n = 12, 30.0, 4000
+    q = float(f"{cap * math.tan(math.radians(phi)):.12g}")
+    thresholds = repose_thresholds(cap, phi, n)
+    valid = np.array([[-(1 << 40), 1 << 40]] * 3, dtype=np.int64)
+    no_wall = np.zeros((0, 0, 0), dtype=np.uint8)
+    diff = 7                                          # S: the pair's own window difference
+    for d_cross in (6, 8, 12):                        # D: 4 times the cross slope (grains per cell)
+        mass = np.zeros((3, 2), dtype=np.int64)
+        mass[2] = d_cross // 2                        # each column's central difference D / 2
+        wide = _wide_of(mass)
+        c = d_cross / 4.0 - CROSS_ROUNDING
+        q_eff = q * diff / math.sqrt(diff * diff + c * c)
+        t = np.array([cross_threshold(thresholds[g], diff, g, q, CROSS_ROUNDING, wide, no_wall, False, valid,
+                                      2, 1, 2, 0, 1, 1) for g in range(n)])
+        lowered = thresholds - t
+        assert set(np.unique(lowered)) <= {0, 1}, (d_cross, np.unique(lowered))
+        # As often in the far half as in the near one: (q - q') per pair, within
+        # the discrepancy of the sequence g q mod 1 (up to 7 pairs in 2000 here).
+        expected = (q - q_eff) * n / 2
+        near, far = lowered[:n // 2].sum(), lowered[n // 2:].sum()
+        assert abs(near - expected) <= 10 and abs(far - expected) <= 10, (d_cross, expected, near, far)
+
+
+MIRROR_SCENE = {"domain": {"shape": [12, 10, 12], "M": 16},
+                # cap = 8 (16 at nu_cs = 1) and tan(phi) = 5/8: q = 5 (10)
+                # grains, every T(g) the same, so the table reads left and
+                # right alike
+                "physics": {"nu_cs": 0.5, "repose_angle": math.degrees(math.atan(5 / 8)), "alpha": 4.0},
+                "grains": {"distribution": "mono", "size": 0.001},
+                "initial": {"kind": "column", "x": [0.25, 0.625], "z": [0.375, 0.75], "y": [0.0, 1.0],
+                            "nu": 0.5},
+                "run": {"seed": 3}}
+
+
+def _sideways_moves(scene, cells, substep_id, parity):
+    """The change of every column's count in one sideways sub-step from
+    `cells` (owned, nz, ny, nx, M), with every candidate accepted (P_lat
+    = 1 - 2**-32, so the moves do not depend on the random words)."""
+    from hgd_mpi.simulation import Simulation
+    sim = Simulation(load_scene(scene))
+    mech = sim.mechanisms["void_migration"]
+    mech.lat_threshold[:, 1:] = np.where(mech.lat_threshold[:, 1:] > 0, np.uint64((1 << 32) - 1), np.uint64(0))
+    mech._lateral = mech._lateral[:5] + (mech._bulk_rule(),) + mech._lateral[6:]
+    mech._lateral_x = mech._lateral
+    sim.set_owned_cells(np.ascontiguousarray(cells))
+    for axis in range(3):
+        sim._refresh_halo(axis, True, True)
+    owned = sim.decomp.owned_slices()
+    before = sim.counts[owned].copy()
+    sweep = next(s for s in sim.sweeps if s.substep.id == substep_id)
+    mech.apply(sweep.substep, np.uint64(7), sweep.layouts[parity][0])
+    return sim.counts[owned] - before
+
+
+@pytest.mark.parametrize("stability, nu_cs", [("gradient", 0.5), ("surface", 1.0)])
+def test_sideways_substeps_treat_x_and_z_and_both_directions_alike(stability, nu_cs):
+    """The sideways rule has the symmetries of the lattice: on a collapsing
+    column (an unsymmetric state, gates and the slope across pairs at
+    work), an x sub-step on the state mirrored x -> -x moves the mirror of
+    what it moves on the state, and a z sub-step on the state with x and z
+    swapped moves the swap of it, pair by pair ("surface": the free pairs
+    of the bulk too, at nu_cs = 1, where every void is mobile and no
+    share thins the draws).  A rule that favoured one direction (a
+    one-sided read of the window or of the slope across, a threshold that
+    depends on where the pair is) fails it."""
+    from hgd_mpi.simulation import Simulation
+    scene = dict(MIRROR_SCENE, physics=dict(MIRROR_SCENE["physics"], stability=stability, nu_cs=nu_cs))
+    sim = Simulation(load_scene(scene))
+    sim.step(30)
+    cells = sim.owned_cells()
+    mirror = lambda a: a[:, :, ::-1]                   # x -> -x (12 columns: a pair's parity stays)
+    swap = lambda a: np.swapaxes(a, 0, 2)              # x <-> z
+    for parity in (0, 1):
+        moves = _sideways_moves(scene, cells, 2, parity)
+        assert np.abs(moves).sum() > 20, "too few moves to test anything"
+        assert np.array_equal(mirror(_sideways_moves(scene, mirror(cells), 2, parity)), moves)
+        assert np.array_equal(swap(_sideways_moves(scene, swap(cells), 4, parity)), moves)
