@@ -32,8 +32,8 @@ import math
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER
-from .void_migration import _candidates, _draw_words, _global_linear, _move, _new_scratch, _MASK32, _TWO32
+from .void_migration import (_accept, _candidates, _draw_words, _global_linear, _move, _new_scratch, _MASK32,
+                             _TWO32, substep_words)
 
 
 @numba.njit(cache=True)
@@ -81,10 +81,9 @@ def lift_substep(block, pairs, draw, params, faces, gamma):
     per_cell_cap = caps.size > 0
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
-    c3 = np.uint64((STREAM_MOVE << 24) | substep)
-    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
-    scratch = _new_scratch(M)
-    every_layer = np.ones(scratch.mask.shape[0], dtype=np.uint8)
+    c3, order_c3 = substep_words(substep)
+    mask, cand, accepted, rand = _new_scratch(M)
+    every_layer = np.ones(mask.shape[0], dtype=np.uint8)
     p_max = 0.0
     total = 0
     for p in range(pair_lo.shape[0]):
@@ -110,8 +109,7 @@ def lift_substep(block, pairs, draw, params, faces, gamma):
                 excess = n_d - (full - b * inertial * M)
                 if excess <= 0.0:
                     continue
-                receiver = cells[lz, rec, lx]
-                n_cand = _candidates(receiver, donor, every_layer, M, scratch)
+                n_cand = _candidates(cells, lz, rec, lx, lz, don, lx, every_layer, M, mask, cand)
                 if n_cand == 0:
                     continue
                 prob = min(1.0, excess * (1.0 - math.exp(-g * strain_dt)) / n_cand)
@@ -120,14 +118,14 @@ def lift_substep(block, pairs, draw, params, faces, gamma):
                 gid = _global_linear(gz, gy, gx, gshape)
                 c0 = gid & _MASK32
                 hi = (gid >> np.uint64(32)) << np.uint64(16)
-                _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+                _draw_words(n_cand, c0, hi, step, c3, key0, key1, rand)
                 x = prob * _TWO32
                 n_acc = 0
                 for i in range(n_cand):
-                    scratch.accepted[n_acc] = i
-                    n_acc += np.float64(scratch.rand[i]) + 1.0 <= x
+                    n_acc = _accept(i, x, n_acc, rand, accepted)
                 room = min(int(math.ceil(excess)), cap_r - n_r)
-                moved = _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
+                moved = _move(cells, lz, don, lx, lz, rec, lx, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1,
+                              cand, accepted)
                 if moved:
                     counts[lz, don, lx] -= moved
                     counts[lz, rec, lx] += moved

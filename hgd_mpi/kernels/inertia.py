@@ -28,9 +28,8 @@ result does not depend on the ranks.
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER
 from .void_migration import (FREE_SLOT, _MASK32, _TWO32, _accept, _candidates, _draw_words, _global_linear,
-                             _move, _new_scratch, flight_probability)
+                             _move, _new_scratch, flight_probability, substep_words)
 
 
 # What carries material in contact ([inertia] contact): the slowest solid
@@ -58,12 +57,11 @@ def lateral_advection_substep(block, pairs, draw, params, faces, vx):
     per_cell_cap = caps.size > 0
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
-    c3 = np.uint64((STREAM_MOVE << 24) | substep)
-    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    c3, order_c3 = substep_words(substep)
     back_c3 = c3 | np.uint64(FREE_SLOT)
     back_order_c3 = order_c3 | np.uint64(FREE_SLOT)
-    right = _new_scratch(M)
-    left = _new_scratch(M)
+    mask, cand_r, accepted_r, rand_r = _new_scratch(M)       # the rightward moves' (and both's mask pass)
+    _, cand_l, accepted_l, rand_l = _new_scratch(M)          # the leftward moves'
     every_layer = np.ones(4 * ((M + 3) // 4), dtype=np.uint8)
     total = 0
     for p in range(pair_lo.shape[0]):
@@ -78,8 +76,6 @@ def lateral_advection_substep(block, pairs, draw, params, faces, vx):
                 vb = np.float64(vx[z, y, x + 1])
                 if va <= 0.0 and vb >= 0.0:
                     continue
-                a = cells[z, y, x]
-                b = cells[z, y, x + 1]
                 n_a = counts[z, y, x]
                 n_b = counts[z, y, x + 1]
                 cap_a = caps[z, y, x] if per_cell_cap else cap
@@ -91,27 +87,29 @@ def lateral_advection_substep(block, pairs, draw, params, faces, vx):
                 n_ab = 0
                 n_right = 0
                 if va > 0.0 and n_a > 0 and n_b < cap_b:
-                    n_right = _candidates(b, a, every_layer, M, right)
+                    n_right = _candidates(cells, z, y, x + 1, z, y, x, every_layer, M, mask, cand_r)
                     if n_right:
-                        _draw_words(n_right, c0, hi, step, c3, key0, key1, right)
+                        _draw_words(n_right, c0, hi, step, c3, key0, key1, rand_r)
                         x_ab = flight_probability(va * step_per_cell, n_b, M) * _TWO32
                         for i in range(n_right):
-                            n_ab = _accept(i, x_ab, n_ab, right)
+                            n_ab = _accept(i, x_ab, n_ab, rand_r, accepted_r)
                 n_ba = 0
                 n_left = 0
                 if vb < 0.0 and n_b > 0 and n_a < cap_a:
-                    n_left = _candidates(a, b, every_layer, M, left)
+                    n_left = _candidates(cells, z, y, x, z, y, x + 1, every_layer, M, mask, cand_l)
                     if n_left:
-                        _draw_words(n_left, c0, hi, step, back_c3, key0, key1, left)
+                        _draw_words(n_left, c0, hi, step, back_c3, key0, key1, rand_l)
                         x_ba = flight_probability(-vb * step_per_cell, n_a, M) * _TWO32
                         for i in range(n_left):
-                            n_ba = _accept(i, x_ba, n_ba, left)
+                            n_ba = _accept(i, x_ba, n_ba, rand_l, accepted_l)
                 ab = 0
                 if n_ab:
-                    ab = _move(a, b, n_ab, cap_b - n_b, n_right, c0, hi, step, order_c3, key0, key1, right)
+                    ab = _move(cells, z, y, x, z, y, x + 1, n_ab, cap_b - n_b, n_right, c0, hi, step, order_c3,
+                               key0, key1, cand_r, accepted_r)
                 ba = 0
                 if n_ba:
-                    ba = _move(b, a, n_ba, cap_a - n_a, n_left, c0, hi, step, back_order_c3, key0, key1, left)
+                    ba = _move(cells, z, y, x + 1, z, y, x, n_ba, cap_a - n_a, n_left, c0, hi, step, back_order_c3,
+                               key0, key1, cand_l, accepted_l)
                 if ab or ba:
                     counts[z, y, x] += ba - ab
                     counts[z, y, x + 1] += ab - ba

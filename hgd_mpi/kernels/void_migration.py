@@ -78,12 +78,23 @@ def _column_pair(axis, lo, other0, other1):
 
 
 @numba.njit(inline="always", cache=True)
+def substep_words(substep):
+    """Counter word 3 of a pair sub-step's draws: (its move words, the word
+    of the random start when a gate takes fewer than were accepted), the
+    stream in the top byte and the sub-step id below (module docstring)."""
+    return np.uint64((STREAM_MOVE << 24) | substep), np.uint64((STREAM_ORDER << 24) | substep)
+
+
+@numba.njit(inline="always", cache=True)
 def _global_linear(gz, gy, gx, gshape):
     return (np.uint64(gz) * np.uint64(gshape[1]) + np.uint64(gy)) * np.uint64(gshape[2]) + np.uint64(gx)
 
 
 # Per-pair work arrays, padded to whole blocks of four k; allocated once
-# per sub-step call.
+# per sub-step call.  The pair helpers below take the columns as cells and
+# their (z, y, x) indices, and these arrays one by one: an array view or a
+# tuple of arrays passed into an inlined function costs about 100 ns a
+# call (measured on _free_pair, docs/performance.md).
 Scratch = namedtuple("Scratch", ["mask", "cand", "accepted", "rand"])
 
 
@@ -95,13 +106,13 @@ def _new_scratch(M):
 
 
 @numba.njit(inline="always", cache=True)
-def _candidates(receiver, donor, acting, M, scratch):
-    """The k with a void in `receiver`, a grain in `donor` and acting[k] = 1,
-    in increasing k, into scratch.cand; returns their number.  A mask pass
-    without branches (it vectorises), then one compaction."""
-    mask, cand = scratch.mask, scratch.cand
+def _candidates(cells, zr, yr, xr, zd, yd, xd, acting, M, mask, cand):
+    """The k with a void in the receiver cells[zr, yr, xr], a grain in the
+    donor cells[zd, yd, xd] and acting[k] = 1, in increasing k, into cand;
+    returns their number.  A mask pass without branches (it vectorises),
+    then one compaction."""
     for k in range(M):
-        mask[k] = (receiver[k] == 0) & (donor[k] != 0) & acting[k]
+        mask[k] = (cells[zr, yr, xr, k] == 0) & (cells[zd, yd, xd, k] != 0) & acting[k]
     n = 0
     for k in range(M):
         cand[n] = k
@@ -131,11 +142,10 @@ def _mobile_share(n_rec, n_donor, cap, M):
 
 
 @numba.njit(inline="always", cache=True)
-def _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch):
-    """scratch.rand[i] = the random word of the i-th candidate: word i mod 4
-    of the Philox block i // 4.  The evaluations are independent, so they
-    overlap in the pipeline."""
-    rand = scratch.rand
+def _draw_words(n_cand, c0, hi, step, c3, key0, key1, rand):
+    """rand[i] = the random word of the i-th candidate: word i mod 4 of the
+    Philox block i // 4.  The evaluations are independent, so they overlap
+    in the pipeline."""
     for b in range((n_cand + 3) // 4):
         w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
         rand[4 * b] = w0
@@ -145,21 +155,22 @@ def _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch):
 
 
 @numba.njit(inline="always", cache=True)
-def _accept(i, x, n_acc, scratch):
+def _accept(i, x, n_acc, rand, accepted):
     """Record candidate i when its word is below floor(x), x = P * 2**32
     (word < floor(x) is word + 1 <= x for an integer word); returns the new
     number of accepted candidates.  No branch."""
-    scratch.accepted[n_acc] = i
-    return n_acc + (np.float64(scratch.rand[i]) + 1.0 <= x)
+    accepted[n_acc] = i
+    return n_acc + (np.float64(rand[i]) + 1.0 <= x)
 
 
 @numba.njit(inline="always", cache=True)
-def _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, scratch):
-    """Move the grains of the accepted candidates from donor to receiver,
-    at most `room` of them (what the gates still allow): when more were
-    accepted, they are taken in cyclic candidate order from a random
-    start, so that no k-layer is favoured.  Returns the number moved."""
-    cand, accepted = scratch.cand, scratch.accepted
+def _move(cells, zd, yd, xd, zr, yr, xr, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, cand,
+          accepted):
+    """Move the grains of the accepted candidates from the donor
+    cells[zd, yd, xd] to the receiver cells[zr, yr, xr], at most `room` of
+    them (what the gates still allow): when more were accepted, they are
+    taken in cyclic candidate order from a random start, so that no
+    k-layer is favoured.  Returns the number moved."""
     first = 0
     if n_acc > room:
         o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
@@ -174,8 +185,8 @@ def _move(donor, receiver, n_acc, room, n_cand, c0, hi, step, order_c3, key0, ke
         if a >= n_acc:
             a -= n_acc
         k = cand[accepted[a]]
-        receiver[k] = donor[k]
-        donor[k] = 0
+        cells[zr, yr, xr, k] = cells[zd, yd, xd, k]
+        cells[zd, yd, xd, k] = 0
     return taken
 
 
@@ -195,33 +206,34 @@ def flight_probability(cells_per_step, n_rec, M):
 
 
 @numba.njit(inline="always", cache=True)
-def _vertical_pair(lower, upper, acting, n_low, n_up, M, gid, key0, key1, step, c3,
-                   order_c3, cap, rate_scale, pow_neg_e, deficit, p_flight, in_flight, scratch):
-    """Voids in `lower` swap with grains above them in `upper`, on the
-    acting layers, while the lower column stays below the cap.  The rate
-    of the grain of code c is rate_scale * pow_neg_e[c] cells per step;
-    deficit: only the lower column's mobile voids move (_mobile_share).
-    [inertia]: each candidate moves with max(P_void * share, p_flight), or
-    with p_flight alone in flight (nothing carries the grains above: they
-    move at their own speed only); without it p_flight = 0, in_flight =
-    False, and the threshold is P_void * share, bit for bit.
-    Returns the number of moves and the largest probability used."""
-    n_cand = _candidates(lower, upper, acting, M, scratch)
+def _vertical_pair(cells, z, low, up, x, acting, n_low, n_up, M, gid, key0, key1, step, c3, order_c3, cap,
+                   rate_scale, pow_neg_e, deficit, p_flight, in_flight, mask, cand, accepted, rand):
+    """Voids in the receiving cell cells[z, low, x] swap with grains above
+    them in cells[z, up, x], on the acting layers, while the receiver
+    stays below the cap.  The rate of the grain of code c is rate_scale *
+    pow_neg_e[c] cells per step; deficit: only the receiver's mobile voids
+    move (_mobile_share).  [inertia]: each candidate moves with max(P_void
+    * share, p_flight), or with p_flight alone in flight (nothing carries
+    the grains above: they move at their own speed only); without it
+    p_flight = 0, in_flight = False, and the threshold is P_void * share,
+    bit for bit.  Returns the number of moves and the largest probability
+    used."""
+    n_cand = _candidates(cells, z, low, x, z, up, x, acting, M, mask, cand)
     if n_cand == 0:
         return 0, 0.0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
-    _draw_words(n_cand, c0, hi, step, c3, key0, key1, scratch)
+    _draw_words(n_cand, c0, hi, step, c3, key0, key1, rand)
     share = _mobile_share(n_low, n_up, cap, M) if deficit else 1.0
     x_flight = p_flight * _TWO32
-    cand = scratch.cand
     n_acc = 0
     x_max = 0.0
     for i in range(n_cand):
-        x = (math.sqrt(1.0 + 2.0 * rate_scale * pow_neg_e[upper[cand[i]]]) - 1.0) * _TWO32
-        x_max = max(x_max, x)
-        n_acc = _accept(i, x_flight if in_flight else max(x * share, x_flight), n_acc, scratch)
-    moves = _move(upper, lower, n_acc, cap - n_low, n_cand, c0, hi, step, order_c3, key0, key1, scratch)
+        r = (math.sqrt(1.0 + 2.0 * rate_scale * pow_neg_e[cells[z, up, x, cand[i]]]) - 1.0) * _TWO32
+        x_max = max(x_max, r)
+        n_acc = _accept(i, x_flight if in_flight else max(r * share, x_flight), n_acc, rand, accepted)
+    moves = _move(cells, z, up, x, z, low, x, n_acc, cap - n_low, n_cand, c0, hi, step, order_c3, key0, key1,
+                  cand, accepted)
     return moves, x_max / _TWO32
 
 
@@ -321,9 +333,9 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
     acting, n_even, n_odd = acting_layers(key0, key1, step, LAYER_TAG, M, second)
-    c3 = np.uint64((STREAM_MOVE << 24) | substep)
-    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
-    scratch = _new_scratch(M)
+    c3, order_c3 = substep_words(substep)
+    mask, cand, accepted, rand = _new_scratch(M)
+    acting_even, acting_odd = acting[0], acting[1]
     # Gates use the counts at the start of the sub-step: a column is the
     # lower cell of one pair and the upper of another (on other layers).
     start = counts.copy()
@@ -353,10 +365,10 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
                 p_flight = 0.0
                 if has_speed:       # the donor's speed carries its grains
                     p_flight = flight_probability(np.float64(speed[lz, up, lx]) * step_per_cell, n_low, M)
-                moved, p_pair = _vertical_pair(cells[lz, low, lx], cells[lz, up, lx], acting[parity],
+                moved, p_pair = _vertical_pair(cells, lz, low, up, lx, acting_even if parity == 0 else acting_odd,
                                                n_low, n_up, M, gid, key0, key1, step, c3, order_c3, cap_low,
                                                drift_scale[lz, up, lx], pow_neg_e, deficit, p_flight,
-                                               n_low < contact and p_flight > 0.0, scratch)
+                                               n_low < contact and p_flight > 0.0, mask, cand, accepted, rand)
                 p_max = max(p_max, p_pair)
                 if moved:
                     counts[lz, low, lx] += moved
@@ -370,58 +382,28 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
 
 @numba.njit(inline="always", cache=True)
 def _lateral_pair(cells, zd, yd, xd, zr, yr, xr, n_rec, n_don, excess, M, gid, key0, key1, step, c3,
-                  order_c3, cap, lat_threshold, row, deficit, mask, cand, accepted, rand):
+                  order_c3, cap, lat_threshold, row, deficit, every_layer, mask, cand, accepted, rand):
     """Grains of the donor column cells[zd, yd, xd] move sideways into
     voids of the receiver cells[zr, yr, xr] while the receiver stays below
     the cap and the pair's window difference stays above its threshold:
     `excess` = S - T > 0 on entry, and each move lowers S by 2, so
     ceil(excess / 2) moves use it up; lat_threshold[row]: the direction's
     P_lat table; deficit: only the receiver's mobile voids move
-    (_mobile_share).  Returns the number of moves.  The same steps as
-    _candidates, _draw_words, _accept and _move (which the vertical pairs
-    use), written out on the columns by index and on the scratch arrays
-    one by one: array views and a tuple of arrays passed into an inlined
-    function cost about 100 ns a call (measured on _free_pair)."""
-    for k in range(M):
-        mask[k] = (cells[zr, yr, xr, k] == 0) & (cells[zd, yd, xd, k] != 0)
-    n_cand = 0
-    for k in range(M):
-        cand[n_cand] = k
-        n_cand += mask[k]
+    (_mobile_share).  Returns the number of moves."""
+    n_cand = _candidates(cells, zr, yr, xr, zd, yd, xd, every_layer, M, mask, cand)
     if n_cand == 0:
         return 0
     c0 = gid & _MASK32
     hi = (gid >> np.uint64(32)) << np.uint64(16)
-    for b in range((n_cand + 3) // 4):
-        w0, w1, w2, w3 = philox4x32(c0, hi | np.uint64(b), step, c3, key0, key1)
-        rand[4 * b] = w0
-        rand[4 * b + 1] = w1
-        rand[4 * b + 2] = w2
-        rand[4 * b + 3] = w3
+    _draw_words(n_cand, c0, hi, step, c3, key0, key1, rand)
     share = _mobile_share(n_rec, n_don, cap, M) if deficit else 1.0
     n_acc = 0
     for i in range(n_cand):
-        accepted[n_acc] = i
-        n_acc += np.float64(rand[i]) + 1.0 <= np.float64(lat_threshold[row, cells[zd, yd, xd, cand[i]]]) * share
+        n_acc = _accept(i, np.float64(lat_threshold[row, cells[zd, yd, xd, cand[i]]]) * share, n_acc, rand,
+                        accepted)
     room = min(cap - n_rec, (excess + 1) // 2)
-    # At most `room` of the accepted, in cyclic order from a random start (_move).
-    first = 0
-    if n_acc > room:
-        o0, o1, o2, o3 = philox4x32(c0, hi, step, order_c3, key0, key1)
-        start = np.int64(o0 % np.uint64(n_cand))
-        while first < n_acc and accepted[first] < start:
-            first += 1
-        taken = room
-    else:
-        taken = n_acc
-    for t in range(taken):
-        a = first + t
-        if a >= n_acc:
-            a -= n_acc
-        k = cand[accepted[a]]
-        cells[zr, yr, xr, k] = cells[zd, yd, xd, k]
-        cells[zd, yd, xd, k] = 0
-    return taken
+    return _move(cells, zd, yd, xd, zr, yr, xr, n_acc, room, n_cand, c0, hi, step, order_c3, key0, key1, cand,
+                 accepted)
 
 
 @numba.njit(inline="always", cache=True)
@@ -637,15 +619,13 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     if wall_rows[z, w, x]:
                         wide[z, w, x] = cap
     M = cells.shape[3]
-    c3 = np.uint64((STREAM_MOVE << 24) | substep)
-    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    c3, order_c3 = substep_words(substep)
     # A free pair's draws: bit 23 of the sub-step field (sub-step ids stay below it).
     free_c3 = c3 | np.uint64(FREE_SLOT)
     back_order_c3 = order_c3 | np.uint64(FREE_SLOT)
-    scratch = _new_scratch(M)
-    back = _new_scratch(M)
-    accepted_ab, accepted_ba = scratch.accepted, back.accepted     # a free pair's accepted layers
-    gate_mask, gate_cand, gate_accepted, gate_rand = scratch          # a gated pair's (_lateral_pair)
+    mask, cand, accepted, rand = _new_scratch(M)                  # a gated pair's (_lateral_pair)
+    every_layer = np.ones(mask.shape[0], dtype=np.uint8)           # no layer classes sideways
+    accepted_ab, accepted_ba = accepted, _new_scratch(M).accepted   # a free pair's accepted layers
     # The two axes that are not `axis`, in (z, y, x) order.
     a0 = 1 if axis == 0 else 0
     a1 = 1 if axis == 2 else 2
@@ -736,7 +716,7 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     n_rec, n_don, cap_rec, row, ex = col_a[2], col_b[2], cap_a, 1, -excess
                 moved = _lateral_pair(cells, zd, yd, xd, zr, yr, xr, n_rec, n_don, ex, M, gid, key0, key1,
                                       step, c3, order_c3, cap_rec, lat_threshold, row, deficit,
-                                      gate_mask, gate_cand, gate_accepted, gate_rand)
+                                      every_layer, mask, cand, accepted, rand)
                 counts[zd, yd, xd] -= moved
                 counts[zr, yr, xr] += moved
                 total += moved
