@@ -7,8 +7,12 @@
     python scaling/inertia.py --part steady --contact column slowest mean off
         # the steady regime: a silo 128 x 128 kept full, D = 8 ... 32, per contact rule
         # (--seed S, --outlets D ..., --max-speed V: [inertia] max_speed)
+        # (--size NX NY: another silo, --seconds, --settle: the run and its start-up)
+    python scaling/inertia.py --part steady --contact arch --size 96 64 --outlets 6 8 12 16 24 --seconds 3 --settle 1
+        # the free-fall-arch rule in a silo 96 wide, 64 high (and --size 96 96: another height)
     python scaling/inertia.py --part pooled --contact column --seeds 1 2 3
-        # n per seed and pooled, from the steady runs' JSON files
+        # n per seed and pooled, from the steady runs' JSON files (--size as for steady;
+        # several --size: W of each D against the first size's, the height dependence)
     python scaling/inertia.py --part flowmap --contact column --seed 2 --outlets 8 16 32
         # the steady runs' time-mean v_y as maps and profiles
     python scaling/inertia.py --part runout --L0 16 --M 8 --runout off slowest column
@@ -212,6 +216,11 @@ def main():
                     help="--part steady: outlet widths D in cells (default 8 11 16 23 32)")
     ap.add_argument("--max-speed", type=float, default=None,
                     help="--part steady: [inertia] max_speed in m/s (default sqrt(2 g H))")
+    ap.add_argument("--size", type=int, nargs="+", default=[128, 128],
+                    help="--part steady, flowmap, pooled: the silo NX NY in cells (default 128 128); "
+                    "--part pooled takes several pairs (NX NY NX NY ...)")
+    ap.add_argument("--seconds", type=float, default=4.0, help="--part steady: the run's length in s")
+    ap.add_argument("--settle", type=float, default=2.0, help="--part steady: the start-up left out of W, in s")
     ap.add_argument("--L0", type=int, default=4, help="--part runout: the column's width in cells")
     ap.add_argument("--M", type=int, default=16, help="--part runout: layers M")
     ap.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS),
@@ -221,14 +230,17 @@ def main():
     ap.add_argument("--runout", nargs="+", default=["off", "slowest"],
                     help="--part runout: 'off' (without inertia) and/or contact rules")
     args = ap.parse_args()
+    if len(args.size) % 2 or (args.part != "pooled" and len(args.size) != 2):
+        ap.error("--size takes NX NY (--part pooled: one or more pairs)")
+    sizes = [tuple(args.size[i:i + 2]) for i in range(0, len(args.size), 2)]
     if args.part == "steady":
-        steady(args.contact, args.seed, tuple(args.outlets), args.max_speed)
+        steady(args.contact, args.seed, tuple(args.outlets), args.max_speed, sizes[0], args.seconds, args.settle)
         return
     if args.part == "flowmap":
-        flowmap(args.contact[0], args.seed, tuple(args.outlets))
+        flowmap(args.contact[0], args.seed, tuple(args.outlets), sizes[0])
         return
     if args.part == "pooled":
-        pooled(args.contact[0], args.seeds)
+        pooled(args.contact[0], args.seeds, sizes)
         return
     if args.part == "runout-fit":
         runout_fit(args.L0, args.M)
@@ -290,25 +302,33 @@ def main():
     print(f"figure: {path}")
 
 
-def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None):
+def run_tag(max_speed=None, size=(128, 128)):
+    """The part of a --part steady file name that says the cap and the silo
+    (empty for the default cap and the 128 x 128 silo)."""
+    tag = "" if max_speed is None else f"_vmax{max_speed:g}"
+    return tag if tuple(size) == (128, 128) else tag + f"_{size[0]}x{size[1]}"
+
+
+def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None, size=(128, 128), seconds=4.0, settle=2.0):
     """Beverloo in the steady regime: W of a full silo (refill) from 2 to 4 s
     against D, per contact rule; each W's quarters against 5 %.  Writes
     results/inertia_steady_{rule}_seed{seed}.json (W, quarters, outflow) and
     the time-mean maps of every D to ..._D{D}.npz (plot: --part flowmap)."""
     import json
-    print(f"Beverloo, steady: 2-D silo 128 x 128 kept full ([outlet] refill), M = 30, seed {seed}; W from "
-          f"2 to 4 s (quarters of 0.5 s); D in cells", flush=True)
+    print(f"Beverloo, steady: 2-D silo {size[0]} x {size[1]} kept full ([outlet] refill), M = 30, seed {seed}; "
+          f"W from {settle:g} to {seconds:g} s (quarters of {(seconds - settle) / 4:g} s); D in cells", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    cap_tag = "" if max_speed is None else f"_vmax{max_speed:g}"
+    cap_tag = run_tag(max_speed, size)
     if max_speed is not None:
         print(f"  [inertia] max_speed = {max_speed:g} m/s (default: sqrt(2 g H) = "
-              f"{math.sqrt(2 * 9.81 * 1.28):.2f} m/s)", flush=True)
+              f"{math.sqrt(2 * 9.81 * size[1] * 0.01):.2f} m/s)", flush=True)
     for contact in contacts:
         rule = None if contact == "off" else contact
         W, rows = [], {}
         t0 = time.time()
         for D in outlets:
-            w, quarters, t, out, maps = steady_silo(D, rule, seed=seed, max_speed=max_speed)
+            w, quarters, t, out, maps = steady_silo(D, rule, nx=size[0], ny=size[1], seconds=seconds, settle=settle,
+                                                    seed=seed, max_speed=max_speed)
             np.savez_compressed(RESULTS / f"inertia_steady_{contact}{cap_tag}_seed{seed}_D{D}.npz",
                                 **{k: v for k, v in maps.items() if v is not None})
             spread = max(abs(q / w - 1.0) for q in quarters)
@@ -325,7 +345,7 @@ def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None):
               f"target n in [{target[0]}, {target[1]}] with every W steady: {verdict}", flush=True)
         (RESULTS / f"inertia_steady_{contact}{cap_tag}_seed{seed}.json").write_text(
             json.dumps({"n": n, "se": se, "seed": seed, "max_speed": max_speed, "outlets": list(outlets),
-                        "runs": rows}))
+                        "size": list(size), "seconds": seconds, "settle": settle, "runs": rows}))
     print("  target: n = 1.5 +- 0.15 with inertia (Beverloo, 2-D), 1 without (here: 1 +- 0.15)")
 
 
@@ -408,21 +428,39 @@ def runout_fit(L0, M):
     print(f"figure: {path}")
 
 
-def pooled(contact, seeds):
+def pooled(contact, seeds, sizes=((128, 128),)):
     """n per seed and pooled over seeds from the JSON files of --part steady:
     the mean of the per-seed n with its standard error (seed-to-seed
     scatter / sqrt(seeds)), and one fit of log W against log D through every
-    seed's points (its standard error: the regression's)."""
+    seed's points (its standard error: the regression's).  With several
+    silo sizes: this for each, then W of each D in each size against the
+    first size's (the seeds' mean W; the height dependence)."""
+    mean_W = {}
+    for size in sizes:
+        print(f"  silo {size[0]} x {size[1]}:")
+        mean_W[size] = pooled_one(contact, seeds, size)
+    first = sizes[0]
+    for size in sizes[1:]:
+        common = [D for D in mean_W[first] if D in mean_W[size]]
+        print(f"  W in {size[0]} x {size[1]} over W in {first[0]} x {first[1]} (the seeds' mean W): "
+              + ", ".join(f"D = {D}: {mean_W[size][D] / mean_W[first][D]:.3f}" for D in common))
+
+
+def pooled_one(contact, seeds, size):
+    """pooled() for one silo size; returns the seeds' mean W of every D."""
     import json
     per, D_all, W_all = [], [], []
+    by_D = {}
     for seed in seeds:
-        data = json.loads((RESULTS / f"inertia_steady_{contact}_seed{seed}.json").read_text())
+        data = json.loads((RESULTS / f"inertia_steady_{contact}{run_tag(None, size)}_seed{seed}.json").read_text())
         D = [int(d) for d in data["runs"]]
         W = [data["runs"][str(d)]["W"] for d in D]
         steady_ones = sum(data["runs"][str(d)]["spread"] <= 0.05 for d in D)
         per.append(data["n"])
         D_all += D
         W_all += W
+        for d, w in zip(D, W):
+            by_D.setdefault(d, []).append(w)
         print(f"  {contact}, seed {seed}: n = {data['n']:.3f} +- {data['se']:.3f} over D = {D[0]} ... {D[-1]}; "
               f"{steady_ones} of {len(D)} W steady within 5 %")
     mean = float(np.mean(per))
@@ -430,9 +468,10 @@ def pooled(contact, seeds):
     n, se = line_fit(np.log(D_all), np.log(W_all))
     print(f"  {contact}: mean of the seeds' n = {mean:.3f} +- {se_mean:.3f} (standard error over {len(per)} seeds); "
           f"one fit through all {len(W_all)} points: n = {n:.3f} +- {se:.3f}")
+    return {d: float(np.mean(w)) for d, w in by_D.items()}
 
 
-def flowmap(contact, seed, outlets):
+def flowmap(contact, seed, outlets, size=(128, 128)):
     """The time-mean downward speed over the steady window of --part steady
     (results/inertia_steady_{contact}_seed{seed}_D{D}.npz) as maps and as
     profiles across the silo at a few heights: results/inertia_flowmap_{contact}.png."""
@@ -441,7 +480,7 @@ def flowmap(contact, seed, outlets):
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(2, len(outlets), figsize=(4.2 * len(outlets), 8), squeeze=False)
     for col, D in enumerate(outlets):
-        maps = np.load(RESULTS / f"inertia_steady_{contact}_seed{seed}_D{D}.npz")
+        maps = np.load(RESULTS / f"inertia_steady_{contact}{run_tag(None, size)}_seed{seed}_D{D}.npz")
         vy = maps["vy"]
         ax = axes[0, col]
         im = ax.imshow(vy, origin="lower", cmap="viridis")
@@ -452,7 +491,7 @@ def flowmap(contact, seed, outlets):
         ax = axes[1, col]
         c = vy.shape[1] // 2
         x = np.arange(vy.shape[1]) - c + 0.5
-        for y in (1, 8, 32, 64, 120):
+        for y in sorted({1, 8, vy.shape[0] // 4, vy.shape[0] // 2, vy.shape[0] - 8}):
             ax.plot(x, vy[y], label=f"y = {y}")
         ax.axvspan(-D / 2, D / 2, color="0.9", zorder=0, label="outlet")
         ax.set_xlim(-max(outlets), max(outlets))
@@ -460,7 +499,7 @@ def flowmap(contact, seed, outlets):
         ax.set_ylabel("mean v_y (m/s)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = RESULTS / f"inertia_flowmap_{contact}.png"
+    path = RESULTS / f"inertia_flowmap_{contact}{run_tag(None, size)}.png"
     fig.savefig(path, dpi=90)
     print(f"figure: {path}")
 

@@ -34,9 +34,10 @@ from .void_migration import (FREE_SLOT, _MASK32, _TWO32, _accept, _candidates, _
 
 
 # What carries material in contact ([inertia] contact): the slowest solid
-# cell of the three below, the one straight below, or their mean speed.
-CONTACT_SLOWEST, CONTACT_COLUMN, CONTACT_MEAN = 0, 1, 2
-CONTACT_RULES = ("slowest", "column", "mean")
+# cell of the three below, the one straight below, their mean speed, or
+# the one straight below with the free-fall-arch bound across the row.
+CONTACT_SLOWEST, CONTACT_COLUMN, CONTACT_MEAN, CONTACT_ARCH = 0, 1, 2, 3
+CONTACT_RULES = ("slowest", "column", "mean", "arch")
 
 
 @numba.njit(cache=True)
@@ -123,8 +124,38 @@ def lateral_advection_substep(block, pairs, draw, params, faces, vx):
 
 
 @numba.njit(cache=True)
+def arch_bound(counts, vy, wall, z, y, x, gx, nx, periodic_x, n_contact, arch_rise):
+    """The largest downward speed of a cell in contact under the free-fall
+    arch (contact = "arch"), from v_s, the slower of its two row neighbours
+    that can carry (solid, or a mask at speed 0; beyond a smooth side wall
+    nothing carries; inf when neither can).  Material at rest beside a
+    flowing channel is the foot of a 45-degree arch standing on its face,
+    so the centre of the channel's i-th cell in from it (i = 0, 1, ...)
+    lies s = (i + 1/2) dx under the arch and has fallen from rest over s at
+    most: v <= sqrt(2 g s), whatever the height of the material above (the
+    arch carries it).  Column by column: sqrt(g dx) beside material at
+    rest (v_s = 0), else sqrt(v_s^2 + 2 g dx); arch_rise = 2 g dx."""
+    has_wall = wall.size > 0
+    slower = np.inf
+    for dxs in (-1, 1):
+        gxs = gx + dxs
+        if (gxs < 0 or gxs >= nx) and not periodic_x:
+            continue
+        if has_wall and wall[z, y, x + dxs] != 0:
+            slower = 0.0
+        elif counts[z, y, x + dxs] >= n_contact:
+            slower = min(slower, max(np.float64(vy[z, y, x + dxs]), 0.0))
+    if slower == np.inf:
+        return np.inf
+    if slower == 0.0:
+        return np.sqrt(0.5 * arch_rise)          # half a cell from the arch's foot
+    return np.sqrt(slower * slower + arch_rise)
+
+
+@numba.njit(cache=True)
 def update_velocity(counts, vy, vx, faces_y, faces_x, owned, offset, gshape, periodic, wall, n_contact,
-                    cap, g_dt, max_speed, friction_dv, deflection, new_vy, new_vx, contact_rule=0):
+                    cap, g_dt, max_speed, friction_dv, deflection, new_vy, new_vx, contact_rule=0,
+                    arch_rise=0.0):
     """The velocity of every owned cell after the step's moves
     (docs/model.md, "Inertia"), into new_vy, new_vx (owned shape, float64).
     counts: this step's final counts, halos fresh; vy, vx: the speeds at
@@ -132,9 +163,11 @@ def update_velocity(counts, vy, vx, faces_y, faces_x, owned, offset, gshape, per
     into the cell across its top face this step; faces_x[.., 0/1]: net
     (+x) and total moves across the right face of the cell, halos fresh;
     periodic: (y, x) flags; wall: masked cells of the padded block (empty
-    without masks); contact_rule: CONTACT_SLOWEST, CONTACT_COLUMN or
-    CONTACT_MEAN ([inertia] contact).  Returns the number of cells whose
-    speed was clipped at max_speed."""
+    without masks); contact_rule: CONTACT_SLOWEST, CONTACT_COLUMN,
+    CONTACT_MEAN or CONTACT_ARCH ([inertia] contact); arch_rise: 2 g dx,
+    the growth of v_y^2 allowed from one column to the next under
+    CONTACT_ARCH.  Returns the number of cells whose speed was clipped at
+    max_speed."""
     has_wall = wall.size > 0
     has_y = faces_y.shape[0] > 0
     has_x = faces_x.shape[0] > 0
@@ -176,7 +209,7 @@ def update_velocity(counts, vy, vx, faces_y, faces_x, owned, offset, gshape, per
                 support = np.inf
                 if gy == 0 and not periodic[0]:
                     support = 0.0
-                elif contact_rule == CONTACT_COLUMN:
+                elif contact_rule == CONTACT_COLUMN or contact_rule == CONTACT_ARCH:
                     # Only the cell straight below carries, at its speed.
                     if has_wall and wall[z, y - 1, x] != 0:
                         support = 0.0
@@ -218,6 +251,9 @@ def update_velocity(counts, vy, vx, faces_y, faces_x, owned, offset, gshape, per
                             v_side += deflection * lost
                         elif n_l < n_r:
                             v_side -= deflection * lost
+                    if contact_rule == CONTACT_ARCH and gshape[2] > 1:
+                        v_down = min(v_down, arch_bound(counts, vy, wall, z, y, x, gx, gshape[2], periodic[1],
+                                                        n_contact, arch_rise))
                     # Coulomb friction on the material it rests on: |vx| falls by mu g dt.
                     if v_side > 0.0:
                         v_side = max(v_side - friction_dv, 0.0)

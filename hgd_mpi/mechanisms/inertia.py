@@ -17,7 +17,10 @@ update).  Per step:
                holds ceil(cap/2) grains or is the floor or a mask): vy += g dt
       contact  (otherwise): vy -> min(vy + g dt, the smallest speed of those
                solid cells) (0 on the floor; `contact` = "column": the
-               cell straight below only, "mean": their mean speed;
+               cell straight below only, "mean": their mean speed; "arch": the
+               cell straight below, and vy^2 <= vs^2 + 2 g dx with vs the slower
+               solid row neighbour (g dx beside material at rest): the free-fall
+               arch, vy <= sqrt(2 g s) at s under the arch;
                docs/model.md, the Beverloo study); a share `deflection` of the
                speed lost goes sideways, towards the emptier neighbour;
                |vx| -= mu g dt
@@ -75,7 +78,10 @@ class Inertia(Mechanism):
         "contact": Key("choice", "slowest", "", "what carries material in contact: \"slowest\", the slowest "
                        "solid cell of the three below (straight and diagonal: an arch rests on its feet), or "
                        "\"column\", the cell straight below (material moves with the column under it), or "
-                       "\"mean\", the mean speed of the solid cells of the three", choices=CONTACT_RULES),
+                       "\"mean\", the mean speed of the solid cells of the three, or \"arch\", the cell straight "
+                       "below with v_y^2 at most 2 g dx above the slower solid neighbour in its row, g dx beside "
+                       "material at rest (a free-fall arch on the material at rest beside a flowing channel)",
+                       choices=CONTACT_RULES),
     }
     warmup = {"initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}, "inertia": {}}
     warmup_alone = True        # not with segregation and mixing (check)
@@ -131,6 +137,7 @@ class Inertia(Mechanism):
         self.friction_dv = friction(sc) * g * sc.dt
         self.deflection = float(sc.data["inertia"]["deflection"])
         self.contact_rule = CONTACT_RULES.index(sc.data["inertia"]["contact"])
+        self.arch_rise = 2.0 * g * dx          # contact = "arch": v^2 grows by 2 g dx a column further in
         self.periodic = np.array([sc.periodic[Y_AXIS], sc.periodic[X_AXIS]], dtype=np.bool_)
         self.vy = np.zeros(sim.counts.shape, dtype=np.float32)
         self.vx = np.zeros(sim.counts.shape, dtype=np.float32)
@@ -181,7 +188,7 @@ class Inertia(Mechanism):
         clipped = update_velocity(self._counts, self.vy, self.vx, self.faces[Y_AXIS], faces_x, sim.owned,
                                   sim.offset, sim.gshape, self.periodic, self.wall, self.contact, self.cap,
                                   self.g_dt, self.max_speed, self.friction_dv, self.deflection,
-                                  self._new_vy, self._new_vx, self.contact_rule)
+                                  self._new_vy, self._new_vx, self.contact_rule, self.arch_rise)
         self.clipped += clipped           # cells clipped at max_speed on this rank (not a counter: the
                                           # golden diagnostics hold every registered counter)
         owned = d.owned_slices()

@@ -90,9 +90,9 @@ def test_every_key_is_checked_against_its_range(key, value, valid):
     assert f"[inertia] {key} = {value}" in message and valid in message, message
 
 
-def test_the_contact_rule_is_one_of_three():
+def test_the_contact_rule_is_one_of_four():
     message = _error(slab_scene(contact="fastest"))
-    assert "[inertia] contact = 'fastest'" in message and '"slowest", "column", "mean"' in message, message
+    assert "[inertia] contact = 'fastest'" in message and '"slowest", "column", "mean", "arch"' in message, message
 
 
 def test_a_time_step_that_needs_a_fall_probability_above_one():
