@@ -194,15 +194,19 @@ def _full_silo(D, ny, seed, nx=48, settle=0.3, seconds=0.8):
 @pytest.fixture(scope="module")
 def silos():
     """W at D = 4, 8, 16 in a silo 24 cells high (seeds 1, 2), and at D = 8
-    in one 40 cells high (seed 1)."""
+    in one 40 cells high (seed 1); about 3 s of CPU."""
     low = {seed: [_full_silo(D, 24, seed) for D in (4, 8, 16)] for seed in (1, 2)}
     return {"D": (4, 8, 16), "low": low, "high": _full_silo(8, 40, 1)}
 
 
 def test_beverloo_exponent_with_the_free_fall_arch(silos):
     """W ~ D^n over D = 4 ... 16 (a factor 4) with n in 1.5 +- 0.15 (the
-    target band), for each seed.  MEASURED_N below; the default rule
-    ("slowest") gives n near 1 here and fails the band."""
+    target band), for each seed.  Measured: n = 1.400, 1.394, 1.397, 1.412
+    (seeds 1-4; mean 1.401, seed scatter 0.008, so the band's lower edge
+    is 6 scatters away); without inertia 0.891 and with the default rule
+    0.913 (seed 1), which fail it.  The lattice's exponent lies below 1.5
+    because rows in flight at the outlet add a speed that does not grow
+    with D (docs/model.md)."""
     logD = np.log(silos["D"])
     for seed, rows in silos["low"].items():
         n = np.polyfit(logD, np.log([w for w, _ in rows]), 1)[0]
@@ -211,19 +215,22 @@ def test_beverloo_exponent_with_the_free_fall_arch(silos):
 
 def test_the_rate_does_not_depend_on_the_fill_height(silos):
     """W at D = 8 in a silo 40 cells high against 24 (the default max_speed
-    grows with H, 2.2 to 2.8 m/s, so a rate that follows the cap changes by
-    up to 29 %): within 5 %, several times the quarter-to-quarter scatter
-    of W (1-2 %) and the seeds' (~1 %)."""
+    grows with H, 2.2 to 2.8 m/s): within 4 %, three times the scatter of
+    the ratio over seeds.  Measured: 0.999, 1.004, 0.986, 1.018 (seeds 1-4,
+    each against its own seed at 24; scatter 0.013); the column rule, whose
+    W follows the cap, gives 1.063 (seed 1)."""
     low = np.mean([rows[1][0] for rows in silos["low"].values()])
     high, _ = silos["high"]
-    assert abs(high / low - 1.0) <= 0.05, (low, high)
+    assert abs(high / low - 1.0) <= 0.04, (low, high)
 
 
 def test_the_flowing_channel_falls_from_the_arch(silos):
     """The time-mean v_y across the channel, 8 cells above the floor of the
     low silo at D = 16: sqrt(2 g s) with s = (i + 1/2) cells, the height
     under a 45-degree arch whose feet stand on the material at rest beside
-    the outlet, within 5 %; the material beside the channel rests."""
+    the outlet, within 5 %; the material beside the channel rests.
+    Measured: within 1.0-2.0 % (seeds 1-4); the column rule's channel
+    moves as a plug at several times these speeds."""
     _, vy = silos["low"][1][2]
     D, nx = 16, 48
     lo = (nx - D) // 2
