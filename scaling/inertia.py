@@ -222,7 +222,8 @@ def main():
     ap.add_argument("--seconds", type=float, default=4.0, help="--part steady: the run's length in s")
     ap.add_argument("--settle", type=float, default=2.0, help="--part steady: the start-up left out of W, in s")
     ap.add_argument("--L0", type=int, default=4, help="--part runout: the column's width in cells")
-    ap.add_argument("--M", type=int, default=16, help="--part runout: layers M")
+    ap.add_argument("--M", type=int, default=None, help="layers M (--part runout: default 16; --part steady, "
+                    "pooled, flowmap: default 30)")
     ap.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS),
                     help="--part runout: ratios a = H0 / L0, height over width (default 0.5 ... 10)")
     ap.add_argument("--width", type=float, default=3.5,
@@ -233,14 +234,18 @@ def main():
     if len(args.size) % 2 or (args.part != "pooled" and len(args.size) != 2):
         ap.error("--size takes NX NY (--part pooled: one or more pairs)")
     sizes = [tuple(args.size[i:i + 2]) for i in range(0, len(args.size), 2)]
+    silo_M = 30 if args.M is None else args.M
+    if args.M is None:
+        args.M = 16                     # the runouts' default
     if args.part == "steady":
-        steady(args.contact, args.seed, tuple(args.outlets), args.max_speed, sizes[0], args.seconds, args.settle)
+        steady(args.contact, args.seed, tuple(args.outlets), args.max_speed, sizes[0], args.seconds, args.settle,
+               silo_M)
         return
     if args.part == "flowmap":
-        flowmap(args.contact[0], args.seed, tuple(args.outlets), sizes[0])
+        flowmap(args.contact[0], args.seed, tuple(args.outlets), sizes[0], silo_M)
         return
     if args.part == "pooled":
-        pooled(args.contact[0], args.seeds, sizes)
+        pooled(args.contact[0], args.seeds, sizes, silo_M)
         return
     if args.part == "runout-fit":
         runout_fit(args.L0, args.M)
@@ -302,23 +307,25 @@ def main():
     print(f"figure: {path}")
 
 
-def run_tag(max_speed=None, size=(128, 128)):
-    """The part of a --part steady file name that says the cap and the silo
-    (empty for the default cap and the 128 x 128 silo)."""
+def run_tag(max_speed=None, size=(128, 128), M=30):
+    """The part of a --part steady file name that says the cap, the silo and
+    M (empty for the default cap, the 128 x 128 silo and M = 30)."""
     tag = "" if max_speed is None else f"_vmax{max_speed:g}"
-    return tag if tuple(size) == (128, 128) else tag + f"_{size[0]}x{size[1]}"
+    tag += "" if tuple(size) == (128, 128) else f"_{size[0]}x{size[1]}"
+    return tag + ("" if M == 30 else f"_M{M}")
 
 
-def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None, size=(128, 128), seconds=4.0, settle=2.0):
+def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None, size=(128, 128), seconds=4.0, settle=2.0,
+           M=30):
     """Beverloo in the steady regime: W of a full silo (refill) from 2 to 4 s
     against D, per contact rule; each W's quarters against 5 %.  Writes
     results/inertia_steady_{rule}_seed{seed}.json (W, quarters, outflow) and
     the time-mean maps of every D to ..._D{D}.npz (plot: --part flowmap)."""
     import json
-    print(f"Beverloo, steady: 2-D silo {size[0]} x {size[1]} kept full ([outlet] refill), M = 30, seed {seed}; "
+    print(f"Beverloo, steady: 2-D silo {size[0]} x {size[1]} kept full ([outlet] refill), M = {M}, seed {seed}; "
           f"W from {settle:g} to {seconds:g} s (quarters of {(seconds - settle) / 4:g} s); D in cells", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    cap_tag = run_tag(max_speed, size)
+    cap_tag = run_tag(max_speed, size, M)
     if max_speed is not None:
         print(f"  [inertia] max_speed = {max_speed:g} m/s (default: sqrt(2 g H) = "
               f"{math.sqrt(2 * 9.81 * size[1] * 0.01):.2f} m/s)", flush=True)
@@ -327,8 +334,8 @@ def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None, size=(128, 
         W, rows = [], {}
         t0 = time.time()
         for D in outlets:
-            w, quarters, t, out, maps = steady_silo(D, rule, nx=size[0], ny=size[1], seconds=seconds, settle=settle,
-                                                    seed=seed, max_speed=max_speed)
+            w, quarters, t, out, maps = steady_silo(D, rule, nx=size[0], ny=size[1], M=M, seconds=seconds,
+                                                    settle=settle, seed=seed, max_speed=max_speed)
             np.savez_compressed(RESULTS / f"inertia_steady_{contact}{cap_tag}_seed{seed}_D{D}.npz",
                                 **{k: v for k, v in maps.items() if v is not None})
             spread = max(abs(q / w - 1.0) for q in quarters)
@@ -345,7 +352,7 @@ def steady(contacts, seed=1, outlets=STEADY_OUTLETS, max_speed=None, size=(128, 
               f"target n in [{target[0]}, {target[1]}] with every W steady: {verdict}", flush=True)
         (RESULTS / f"inertia_steady_{contact}{cap_tag}_seed{seed}.json").write_text(
             json.dumps({"n": n, "se": se, "seed": seed, "max_speed": max_speed, "outlets": list(outlets),
-                        "size": list(size), "seconds": seconds, "settle": settle, "runs": rows}))
+                        "size": list(size), "M": M, "seconds": seconds, "settle": settle, "runs": rows}))
     print("  target: n = 1.5 +- 0.15 with inertia (Beverloo, 2-D), 1 without (here: 1 +- 0.15)")
 
 
@@ -428,7 +435,7 @@ def runout_fit(L0, M):
     print(f"figure: {path}")
 
 
-def pooled(contact, seeds, sizes=((128, 128),)):
+def pooled(contact, seeds, sizes=((128, 128),), M=30):
     """n per seed and pooled over seeds from the JSON files of --part steady:
     the mean of the per-seed n with its standard error (seed-to-seed
     scatter / sqrt(seeds)), and one fit of log W against log D through every
@@ -438,7 +445,7 @@ def pooled(contact, seeds, sizes=((128, 128),)):
     mean_W = {}
     for size in sizes:
         print(f"  silo {size[0]} x {size[1]}:")
-        mean_W[size] = pooled_one(contact, seeds, size)
+        mean_W[size] = pooled_one(contact, seeds, size, M)
     first = sizes[0]
     for size in sizes[1:]:
         common = [D for D in mean_W[first] if D in mean_W[size]]
@@ -446,13 +453,13 @@ def pooled(contact, seeds, sizes=((128, 128),)):
               + ", ".join(f"D = {D}: {mean_W[size][D] / mean_W[first][D]:.3f}" for D in common))
 
 
-def pooled_one(contact, seeds, size):
+def pooled_one(contact, seeds, size, M=30):
     """pooled() for one silo size; returns the seeds' mean W of every D."""
     import json
     per, D_all, W_all = [], [], []
     by_D = {}
     for seed in seeds:
-        data = json.loads((RESULTS / f"inertia_steady_{contact}{run_tag(None, size)}_seed{seed}.json").read_text())
+        data = json.loads((RESULTS / f"inertia_steady_{contact}{run_tag(None, size, M)}_seed{seed}.json").read_text())
         D = [int(d) for d in data["runs"]]
         W = [data["runs"][str(d)]["W"] for d in D]
         steady_ones = sum(data["runs"][str(d)]["spread"] <= 0.05 for d in D)
@@ -471,7 +478,7 @@ def pooled_one(contact, seeds, size):
     return {d: float(np.mean(w)) for d, w in by_D.items()}
 
 
-def flowmap(contact, seed, outlets, size=(128, 128)):
+def flowmap(contact, seed, outlets, size=(128, 128), M=30):
     """The time-mean downward speed over the steady window of --part steady
     (results/inertia_steady_{contact}_seed{seed}_D{D}.npz) as maps and as
     profiles across the silo at a few heights: results/inertia_flowmap_{contact}.png."""
@@ -480,7 +487,7 @@ def flowmap(contact, seed, outlets, size=(128, 128)):
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(2, len(outlets), figsize=(4.2 * len(outlets), 8), squeeze=False)
     for col, D in enumerate(outlets):
-        maps = np.load(RESULTS / f"inertia_steady_{contact}{run_tag(None, size)}_seed{seed}_D{D}.npz")
+        maps = np.load(RESULTS / f"inertia_steady_{contact}{run_tag(None, size, M)}_seed{seed}_D{D}.npz")
         vy = maps["vy"]
         ax = axes[0, col]
         im = ax.imshow(vy, origin="lower", cmap="viridis")
@@ -499,7 +506,7 @@ def flowmap(contact, seed, outlets, size=(128, 128)):
         ax.set_ylabel("mean v_y (m/s)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = RESULTS / f"inertia_flowmap_{contact}{run_tag(None, size)}.png"
+    path = RESULTS / f"inertia_flowmap_{contact}{run_tag(None, size, M)}.png"
     fig.savefig(path, dpi=90)
     print(f"figure: {path}")
 
