@@ -83,7 +83,8 @@ def drum_report(h5_path, out_dir):
         first = np.asarray(f["lattice"][0, 0])
         codes = np.unique(first[first > 0])
         small = int(codes.min())
-        omega = scene.data["physics"]["gravity_rotation"]
+        lab = scene.runs("rotation")       # the drum turns in the lab frame, gravity fixed
+        omega = scene.data["rotation"]["rate"] if lab else scene.data["physics"]["gravity_rotation"]
         period = 2 * math.pi / abs(omega)
         last = [t for t in range(n) if times[t] >= times[-1] - period + 1e-12 and t > 0]
         lattices = {t: np.asarray(f["lattice"][t, 0]) for t in last}
@@ -95,7 +96,7 @@ def drum_report(h5_path, out_dir):
     fits = [surface_angle(nus[t], open_cells, thetas[t], nu_cs) for t in range(n)]
     angles = np.array([np.nan if fit is None else abs(fit[0]) for fit in fits])
     centroid = np.array([abs(centroid_angle(nus[t], open_cells, thetas[t])) for t in range(n)])
-    result = {"report": "drum", "omega_rad_per_s": omega, "revolutions": float(times[-1] / period),
+    result = {"report": "drum", "frame": "lab" if lab else "drum", "omega_rad_per_s": omega, "revolutions": float(times[-1] / period),
               "repose_angle_deg": phi_deg, "last_revolution_snapshots": f"{last[0]}-{last[-1]}" if last else "none",
               "dynamic_angle_deg": float(np.nanmean(angles[last])) if last else float("nan"),
               "dynamic_angle_spread_deg": float(np.nanstd(angles[last])) if last else float("nan"),
@@ -139,7 +140,7 @@ def drum_report(h5_path, out_dir):
         es = slope * xs + icpt
         ax.plot(nx / 2 + c * xs + s * es, ny / 2 - s * xs + c * es, "r-", lw=1.5, label="fitted surface")
         ax.legend(fontsize="small", loc="lower left")
-    ax.set_title(f"drum frame at t = {times[t]:.3g} s (arrow: g)", fontsize=9)
+    ax.set_title(f"{'lab' if lab else 'drum'} frame at t = {times[t]:.3g} s (arrow: g)", fontsize=9)
     ax.set_xlabel("x [cells]")
     ax.set_ylabel("y [cells]")
     ax = axes[1]

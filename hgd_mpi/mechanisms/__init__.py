@@ -16,12 +16,13 @@ from .inertia import Inertia
 from .inlet import Inlet
 from .mixing import Mixing
 from .outlet import Outlet
+from .rotation import Rotation
 from .segregation import Segregation
 from .stress import Stress
 from .void_migration import VoidMigration
 
 # Stress before crushing: crushing may read the stress field as it sets up.
-REGISTERED = [VoidMigration, Segregation, Mixing, Stress, Crushing, Outlet, Inlet, Inertia, Dilatancy]
+REGISTERED = [VoidMigration, Segregation, Mixing, Stress, Crushing, Outlet, Inlet, Inertia, Dilatancy, Rotation]
 
 
 def registered():
@@ -48,4 +49,5 @@ def registered_temporarily(cls):
 
 
 __all__ = ["BOTH", "Mechanism", "SubStep", "registered", "by_name", "registered_temporarily",
-           "VoidMigration", "Segregation", "Mixing", "Stress", "Crushing", "Outlet", "Inlet", "Inertia", "Dilatancy"]
+           "VoidMigration", "Segregation", "Mixing", "Stress", "Crushing", "Outlet", "Inlet", "Inertia", "Dilatancy",
+           "Rotation"]
