@@ -42,6 +42,8 @@ SHRINK = {
     "chute": {"domain": {"M": 10}, "run": {"steps": 300}},
     # (gravity from 80 degrees at 2 rad/s: past 90 degrees, pointing up, after 62 steps)
     "drum": {"domain": {"M": 8}, "physics": {"gravity_angle": 80.0, "gravity_rotation": 2.0}, "run": {"steps": 300}},
+    # (the drum in the lab frame turning fast: the rim moves 0.04 cells a step)
+    "drum_lab": {"domain": {"M": 8}, "rotation": {"rate": 2.0}, "run": {"steps": 300}},
     "mill": {"domain": {"M": 8}, "physics": {"gravity_angle": 80.0}, "crushing": {"landing_hazard": 20.0},
              "run": {"steps": 300}},
     "collapse_3d": {"domain": {"shape": [12, 10, 12], "M": 16}, "run": {"steps": 200}},

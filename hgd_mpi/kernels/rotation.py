@@ -40,14 +40,16 @@ from .void_migration import _MASK32, _candidates, _global_linear, _move, _new_sc
 def carry_substep(block, axis, pairs, draw, params, faces, w):
     """The carried moves across the pairs (pair_lo[p], pair_lo[p] + 1) of
     one parity along axis (1 = y, 2 = x).  params = (limit, step_per_cell
-    = dt/d, wall, bed_min, line_id); w: float32 of the padded block, the
+    = dt/d, wall, bed_min, side_min, line_id): a donor gives only when it
+    holds at least bed_min grains, an x receiver takes only when it holds
+    at least side_min (a y receiver: any); w: float32 of the padded block, the
     speed across the face between a cell and its +axis neighbour (m/s);
     faces: the axis's face move counts of [output] fields, or a 0-size
     array.  Returns the number of moves."""
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    limit, step_per_cell, wall, bed_min, line_id = params
+    limit, step_per_cell, wall, bed_min, side_min, line_id = params
     has_wall = wall.size > 0
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
@@ -85,7 +87,7 @@ def carry_substep(block, axis, pairs, draw, params, faces, w):
                     yd, xd, yr, xr, n_d, n_r = ya, xa, yb, xb, n_a, n_b
                 else:
                     yd, xd, yr, xr, n_d, n_r = yb, xb, ya, xa, n_b, n_a
-                if n_d < bed_min or n_d == 0 or n_r >= limit or (axis == 2 and n_r < bed_min):
+                if n_d < bed_min or n_d == 0 or n_r >= limit or (axis == 2 and n_r < side_min):
                     continue
                 m = int(math.floor(n_d * abs(speed) * step_per_cell + shared[z - owned[0, 0], i - owned[other, 0]]))
                 if m == 0:

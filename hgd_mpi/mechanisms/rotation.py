@@ -8,26 +8,37 @@ drum's centre c,
 (counter-clockwise for Omega > 0).  Runs when the scene has a
 `[rotation]` section; a scene without it takes none of this.
 
-The rotation moves grains into voids of the neighbour the donor cell's
-velocity points to, along x and along y, each grain of a donor with the
-flight probability of [inertia] at the speed |v| of the donor's centre
-(kernels/void_migration.flight_probability): P_drift(|v| dt/d) M / (M -
-n_rec), capped at 1, which moves a lone grain |v| dt/d cells a step
-exactly (docs/model.md 4a, "Exact rates") and the material of a cell at
-|v| whatever the receiver holds.  Along x the kernel is the inertia
-mechanism's sideways flight (kernels/inertia.lateral_advection_substep)
-fed the prescribed v_x; along y its twin (kernels/rotation.py).  Every
-cell holding grains is carried: the rotation does not know where the
-flowing layer is (docs/model.md says what follows from that).
+How it moves grains (kernels/rotation.py).  The speed across each face
+of the lattice comes from the rotation's stream function psi = -Omega
+r^2 / 2 on the cell corners, with one value on every corner that touches
+the wall (face_speeds): the faces into the wall carry nothing and the
+fluxes of every open cell add up to zero, so the carried field has no
+divergence on the lattice, where the drum's wall cuts it in steps too.
+Across a face of speed w, the donor gives floor(n_donor |w| dt/d + U)
+grains to voids of its neighbour: on average n_donor |w| dt/d, the
+material of the cell moves at |w| exactly.  U is one uniform per line of
+faces (a row for x faces, a column for y faces) and step: in a bed of
+equal counts every face of a line moves the same number of grains, and
+a cell gives what it receives.  With an independent draw per grain (the
+flight moves of [inertia], P_drift(|v| dt/d) M / (M - n_rec)), the counts
+are random walks as the bed turns and void migration, which fills only
+cells below the cap, ratchets the bed towards nu = 1 (measured in
+docs/model.md).
 
-A receiver is filled at most to M grains, not to the cap ceil(nu_cs M):
-a bed at the cap has no void a cap-limited move could fill, so it would
-not turn at all.  Void migration, which keeps its cap, relaxes the
-surface with the angle-of-repose gate along x at phi, as in a heap.
+Receivers fill up to M grains, not to the cap ceil(nu_cs M): a bed at the
+cap has no void a cap-limited move could fill, so it would not turn at
+all (also measured).  What is carried (`carry`): "bed", a donor holding
+at least half the cap (the level at which hgd_mpi.deposit puts a free
+surface), into any cell above or below it but sideways only into a cell
+that holds half the cap too (a sideways move into the air would leave a
+dust of grains beside a face, which the angle-of-repose gate does not
+read as a face: it would stand); "all", every cell with a grain, into any
+cell.  Void migration, which keeps its cap, relaxes the surface with
+the gate along x at phi, as in a heap.
 
 Sub-steps: 15-16 the y pairs of each parity, 17-18 the x pairs (each
-axis's parity order drawn per step), after void migration (0-3).  No
-state: the speed field follows from the scene.
+axis's parity order drawn per step), after void migration (0-3) and the
+grain pairs (8-9).  No state: the speed field follows from the scene.
 """
 import math
 
@@ -46,6 +57,11 @@ Y_SUBSTEPS = (15, 16)        # after void migration (0-3) and the grain pairs (8
 X_SUBSTEPS = (17, 18)
 
 
+FRAME = {"kind": "polygon", "vertices": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.50001],
+                                        [0.2, 0.50001], [0.2, 0.8], [0.8, 0.8], [0.8, 0.2], [0.2, 0.2],
+                                        [0.2, 0.49999], [0.0, 0.49999]]}
+
+
 def centre_cells(scene):
     """The drum's centre (x_c, y_c) in cells from the domain's lower left corner."""
     cx, cy = scene.data["rotation"]["centre"]
@@ -62,14 +78,18 @@ class Rotation(Mechanism):
                     default_text="none: it must be given"),
         "centre": Key("list", [0.5, 0.5], "", "the drum's centre c as [x, y] fractions of the domain's width "
                       "and height", length=(2,), lo=0.0, hi=1.0),
+        "carry": Key("choice", "bed", "", "what the drum carries: \"bed\", the cells holding half the cap or "
+                     "more, sideways only into such cells (up or down into any); \"all\", every cell with a "
+                     "grain, into any cell (docs/model.md, \"The drum in the lab frame\")", choices=("bed", "all")),
     }
     changes_counts = True
     warmup_alone = True          # it needs a closed mask and no tilt: not the shared warm-up scene
-    # (one polygon: a frame, the square's edge and a hole in it, joined by a slit across y = 0.5, between cell centres)
-    warmup = {"rotation": {"rate": 1.0}, "physics": {"gravity_angle": 0.0},
-              "mask": {"kind": "polygon", "vertices": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.52],
-                                                      [0.2, 0.52], [0.2, 0.8], [0.8, 0.8], [0.8, 0.2], [0.2, 0.2],
-                                                      [0.2, 0.48], [0.0, 0.48]]}}
+    # The warm-up and the benchmark: a box whose outer rows and columns
+    # are a mask (one polygon: the square's edge and a hole in it, joined by
+    # a slit 2e-5 wide about y = 0.5, which no cell centre of an even number
+    # of rows lies in).
+    warmup = {"rotation": {"rate": 1.0}, "physics": {"gravity_angle": 0.0}, "mask": FRAME}
+    benchmark = {"rotation": {"rate": 1.0}, "mask": FRAME}
 
     # ---------------------------------------------------------- the scene
     @classmethod
@@ -100,8 +120,9 @@ class Rotation(Mechanism):
 
     @classmethod
     def rates(cls, scene):
-        """The fastest open cell moves its grains with P_drift(|Omega| r_max dt/dx):
-        its own group (the carried moves compete for no void of another sweep)."""
+        """The fastest face carries |w|max dt/dx of its donor's grains a step;
+        bounded as a drift, P_drift(|w|max dt/dx) <= P_stab, its own group
+        (the carried moves compete for no void of another sweep)."""
         return [("max P_carry", cls._largest_speed(scene) / scene.data["domain"]["cell_size"], DRIFT, 1.0)]
 
     @classmethod
@@ -140,8 +161,11 @@ class Rotation(Mechanism):
         cap = sim.mechanisms["void_migration"].cap
         # Receivers fill up to M, not to the cap (module docstring); the bed:
         # cells holding half the cap or more.
-        self._params = {axis: (np.int64(sc.M), sc.dt / dx, wall, np.int64(bulk_min_grains(cap)), np.int64(line))
-                        for axis, line in ((Y_AXIS, Y_SUBSTEPS[0]), (X_AXIS, X_SUBSTEPS[0]))}
+        bed = sc.data["rotation"]["carry"] == "bed"
+        bed_min = bulk_min_grains(cap) if bed else 1
+        side_min = bed_min if bed else 0
+        self._params = {axis: (np.int64(sc.M), sc.dt / dx, wall, np.int64(bed_min), np.int64(side_min),
+                               np.int64(line)) for axis, line in ((Y_AXIS, Y_SUBSTEPS[0]), (X_AXIS, X_SUBSTEPS[0]))}
 
     def apply(self, substep, step, pairs):
         sim = self.sim

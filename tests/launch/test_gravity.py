@@ -155,10 +155,93 @@ progress = false
 """
 
 
+# The drum in the lab frame ([rotation]: gravity along -y, the bed carried
+# round; tests/serial/test_rotation.py has its physics), fast enough (2
+# rad/s: the rim moves 0.04 cells a step) that in 300 steps the bed
+# crosses both cuts of the 2 x 2 grid along x and along y.
+LAB_DRUM = """
+[domain]
+shape = [20, 20]
+M = 12
+[physics]
+repose_angle = 30.0
+alpha = 3.0
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.002]
+[initial]
+kind = "layers"
+[[initial.layers]]
+y = [0.0, 0.6]
+nu = 0.45
+[rotation]
+rate = 2.0
+""" + drum_masks(20) + """
+[run]
+steps = 300
+snapshot_every = 100
+seed = 7
+plots = false
+progress = false
+"""
+
+# One job's ranks run each scene of argv (scene, output folder, then the
+# rest of the `hgd-mpi run` arguments, the same for every scene) and
+# exit with the first status that is not `expected`.
+RUN_BOTH = """
+import sys
+from hgd_mpi.cli import main
+expected, n = int(sys.argv[1]), int(sys.argv[2])
+for scene, out in zip(sys.argv[3:3 + 2 * n:2], sys.argv[4:4 + 2 * n:2]):
+    extra = [a.replace("{out}", out) for a in sys.argv[3 + 2 * n:]]
+    code = main(["run", scene, "--output", out] + extra)
+    if code != expected:
+        sys.exit(f"hgd-mpi run {scene} exited with status {code}, not {expected}")
+"""
+
+
+def assert_rank_invariant_together(tmp_path, texts, restart_ranks):
+    """assert_rank_invariant for several scenes in one job pair (the jobs
+    start and load the kernels once for all of them)."""
+    import sys
+    import tomllib
+    from hgd_mpi import Simulation
+    from mpi4py import MPI
+    expected = []
+    for text in texts:
+        data = tomllib.loads(text)
+        every, steps = data["run"]["snapshot_every"], data["run"]["steps"]
+        sim = Simulation(data, comm=MPI.COMM_SELF)
+        snapshots = [sim.gather().copy()]
+        for _ in range(steps // every):
+            sim.step(every)
+            snapshots.append(sim.gather().copy())
+        assert not np.array_equal(snapshots[0], snapshots[-1])
+        expected.append((every, steps, snapshots))
+    script = write_scene(tmp_path / "run_both.py", RUN_BOTH)
+    pairs = [a for i, text in enumerate(texts)
+             for a in (write_scene(tmp_path / f"scene{i}.toml", text), tmp_path / f"restart{i}")]
+    n = str(len(texts))
+    r = mpirun(4, [sys.executable, script, "3", n, *pairs, "--grid", "2x2", "--stop-after", "100"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = mpirun(restart_ranks, [sys.executable, script, "0", n, *pairs, "--restart", "{out}/checkpoints"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    for i, (every, steps, snapshots) in enumerate(expected):
+        run = read_run(tmp_path / f"restart{i}")
+        assert list(run["step"]) == list(range(0, steps + 1, every))
+        assert all(a.tobytes() == b.tobytes() for a, b in zip(run["lattice"], snapshots, strict=True))
+    return [snapshots for *_, snapshots in expected]
+
+
 def test_a_rotating_drum_is_rank_invariant_and_restarts_on_another_rank_count(tmp_path):
     # with [dilatancy] (its defaults): lifts towards -y once gravity points
-    # up, the friction gate read every step (the same job pair as without)
-    assert_rank_invariant(tmp_path, DRUM.replace("[run]", "[dilatancy]\n[run]"), 2)
+    # up, the friction gate read every step (the same job pair as without);
+    # and in the same jobs the drum in the lab frame ([rotation])
+    _, lab = assert_rank_invariant_together(tmp_path, [DRUM.replace("[run]", "[dilatancy]\n[run]"), LAB_DRUM], 2)
+    # The lab drum's bed turned: grains reached cells above the fill's top
+    # (row 12) on the rising side (x >= 10), and none on the other.
+    grains = (lab[-1][0] > 0).sum(axis=-1)
+    assert grains[13:, 10:].sum() > 0 and grains[13:, :8].sum() == 0
 
 
 # The mill: the small drum with crushing where grains land ([crushing]
