@@ -121,3 +121,17 @@ def test_scenes_the_rotation_cannot_run_are_one_clear_error(change, words):
     with pytest.raises(SceneError) as err:
         Simulation(data, comm=MPI.COMM_SELF)
     assert words in str(err.value)
+
+
+def test_a_lab_drum_without_its_mask_is_one_error_line_and_exit_status_2(tmp_path, capsys):
+    # The command line on this process's one rank; a scene error is raised
+    # by scene checking on every rank alike, before any collective, so
+    # under mpirun it takes the path tests/launch/test_bad_input.py runs.
+    from hgd_mpi.cli import main
+    data = lab_drum()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(data[:data.index("[[mask]]")] + data[data.index("[run]"):])
+    assert main(["run", str(bad), "--output", str(tmp_path / "o")]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("hgd-mpi: error:"), lines
+    assert "[rotation]" in lines[0] and "[[mask]]" in lines[0], lines
