@@ -1,6 +1,9 @@
-"""The drum report (scene drum; docs/model.md, "The drum"): a circular mask
-half filled, gravity turning at -Omega in the drum's frame
-([physics] gravity_rotation, hgd_mpi/gravity.py).
+"""The drum report (docs/model.md, "The drum"): a circular mask half
+filled, turning at Omega, in the drum's frame (scene drum: gravity turns
+at -Omega, [physics] gravity_rotation, hgd_mpi/gravity.py) or in the lab
+frame (scene drum_lab: gravity fixed along -y, the bed carried round,
+[rotation], hgd_mpi/mechanisms/rotation.py; g's angle is then 0 at every
+snapshot).
 
 Dynamic angle: at each snapshot, with g at the snapshot's step, every open
 cell's centre in coordinates along the plane normal to g (xi) and against
