@@ -99,7 +99,8 @@ def drum_report(h5_path, out_dir):
     fits = [surface_angle(nus[t], open_cells, thetas[t], nu_cs) for t in range(n)]
     angles = np.array([np.nan if fit is None else abs(fit[0]) for fit in fits])
     centroid = np.array([abs(centroid_angle(nus[t], open_cells, thetas[t])) for t in range(n)])
-    result = {"report": "drum", "frame": "lab" if lab else "drum", "omega_rad_per_s": omega, "revolutions": float(times[-1] / period),
+    result = {"report": "drum", "frame": "lab" if lab else "drum",
+              "omega_rad_per_s": omega, "revolutions": float(times[-1] / period),
               "repose_angle_deg": phi_deg, "last_revolution_snapshots": f"{last[0]}-{last[-1]}" if last else "none",
               "dynamic_angle_deg": float(np.nanmean(angles[last])) if last else float("nan"),
               "dynamic_angle_spread_deg": float(np.nanstd(angles[last])) if last else float("nan"),

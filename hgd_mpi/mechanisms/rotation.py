@@ -40,8 +40,6 @@ Sub-steps: 15-16 the y pairs of each parity, 17-18 the x pairs (each
 axis's parity order drawn per step), after void migration (0-3) and the
 grain pairs (8-9).  No state: the speed field follows from the scene.
 """
-import math
-
 import numpy as np
 
 from .. import gravity
@@ -88,7 +86,7 @@ class Rotation(Mechanism):
     # are a mask (one polygon: the square's edge and a hole in it, joined by
     # a slit 2e-5 wide about y = 0.5, which no cell centre of an even number
     # of rows lies in).
-    warmup = {"rotation": {"rate": 1.0}, "physics": {"gravity_angle": 0.0}, "mask": FRAME}
+    warmup = {"rotation": {"rate": 1.0}, "mask": FRAME}
     benchmark = {"rotation": {"rate": 1.0}, "mask": FRAME}
 
     # ---------------------------------------------------------- the scene
@@ -181,8 +179,9 @@ def face_speeds(scene):
     rotation on the cell corners, psi = -Omega r^2 / 2 (v_x = d psi/dy,
     v_y = -d psi/dx), r from the drum's centre.  Corners that touch a
     masked cell (or lie on the domain's edge) take one value, the mean of
-    psi over those on the wall's edge (touching an open cell too), so no grain crosses into the wall and every open cell's
-    fluxes add up to zero.  Away from the wall w_x = -Omega (y - y_c) and
+    psi over those on the wall's edge (touching an open cell too), so no
+    grain crosses into the wall and every open cell's fluxes add up to
+    zero.  Away from the wall w_x = -Omega (y - y_c) and
     w_y = Omega (x - x_c) at the face's middle."""
     from ..masks import global_wall
     _, ny, nx = scene.shape
@@ -204,8 +203,3 @@ def face_speeds(scene):
     w_x[:, :-1] = (psi[1:, 1:-1] - psi[:-1, 1:-1]) / dx       # the face x = i + 1, rows j .. j + 1
     w_y[:-1, :] = -(psi[1:-1, 1:] - psi[1:-1, :-1]) / dx      # the face y = j + 1, columns i .. i + 1
     return w_x, w_y
-
-
-def period(scene):
-    """One revolution of the drum [s]."""
-    return 2.0 * math.pi / abs(float(scene.data["rotation"]["rate"]))
