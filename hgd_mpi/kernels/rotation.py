@@ -92,9 +92,7 @@ def carry_substep(block, axis, pairs, draw, params, faces, w):
                 m = int(math.floor(n_d * abs(speed) * step_per_cell + shared[z - owned[0, 0], i - owned[other, 0]]))
                 if m == 0:
                     continue
-                donor = cells[z, yd, xd]
-                receiver = cells[z, yr, xr]
-                n_cand = _candidates(receiver, donor, every_layer, M, scratch)
+                n_cand = _candidates(cells, z, yr, xr, z, yd, xd, every_layer, M, scratch.mask, scratch.cand)
                 if n_cand == 0:
                     continue
                 for k in range(n_cand):
@@ -105,8 +103,8 @@ def carry_substep(block, axis, pairs, draw, params, faces, w):
                     gid = _global_linear(gz, offset[1] + i - owned[1, 0], pair_gid[p], gshape)
                 c0 = gid & _MASK32
                 hi = (gid >> np.uint64(32)) << np.uint64(16)
-                moved = _move(donor, receiver, n_cand, min(m, limit - n_r), n_cand, c0, hi, step, order_c3,
-                              key0, key1, scratch)
+                moved = _move(cells, z, yd, xd, z, yr, xr, n_cand, min(m, limit - n_r), n_cand, c0, hi, step,
+                              order_c3, key0, key1, scratch.cand, accepted)
                 counts[z, yd, xd] -= moved
                 counts[z, yr, xr] += moved
                 total += moved
