@@ -135,6 +135,14 @@ COMBINATIONS = {
         "inertia": {"contact": "column", "deflection": 0.8},
         "run": {"steps": 250, "seed": 19},
     },
+    "inertia_arch": {                  # [inertia] contact = "arch": the free-fall arch above an outlet
+        "domain": {"shape": [16, 20], "M": 16},
+        "physics": {"alpha": 4.0, "repose_angle": 30.0},
+        "initial": {"kind": "filled", "nu": 0.5},
+        "outlet": {"x": [0.375, 0.625], "y": [0.0, 0.05]},
+        "inertia": {"contact": "arch"},
+        "run": {"steps": 250, "seed": 20},
+    },
     "grain_rules_1d": {
         "domain": {"shape": [24], "M": 50},
         "physics": {"void_migration": False},
