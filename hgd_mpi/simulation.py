@@ -22,7 +22,8 @@ from mpi4py import MPI
 from . import mechanisms
 from . import sizes as size_codes
 from .config import load_scene
-from .decomposition import CartesianDecomposition, exchange_axis
+from .decomposition import CartesianDecomposition
+from .decomposition.halo import halo_plan
 from .decomposition.balance import Balancer
 from .fields import NO_FACES, FieldWindow, reads as field_reads
 from .initial import fill_initial, zeroed_lattice
@@ -44,8 +45,11 @@ class _Sweep:
     """One sub-step of a step on this rank: what runs, and its pairs for
     each parity it can take."""
 
-    def __init__(self, substep, mechanism, layouts):
+    def __init__(self, substep, mechanism, layouts, split=None):
         self.substep, self.mechanism, self.layouts = substep, mechanism, layouts
+        # {parity: (pairs that read no halo, pairs that do)} where the
+        # mechanism lets the step run the first while the halo travels.
+        self.split = split or {}
 
 
 class Simulation:
@@ -84,6 +88,8 @@ class Simulation:
         self._readable = ({name for cls in sc.mechanisms for name in cls.reads + cls.provides}
                           | set(field_reads(sc)))
         self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
+        self.overlap_halo = True        # run the pairs that read no halo while it travels (same bits)
+        self._recount_boxes = {}
         self.busy_seconds = 0.0         # wall time in sub-steps' apply (the measured work of [run] balance)
         self.balance_seconds = 0.0      # wall time choosing cuts and moving blocks
         # [output] fields: the per-face move counts the kernels add to (fields.py);
@@ -123,7 +129,8 @@ class Simulation:
         self.sweeps = []
         for sub_id in sorted(owners):
             sub, name = owners[sub_id]
-            self.sweeps.append(_Sweep(sub, self.mechanisms[name], self._pair_layouts(sub)))
+            mech, layouts = self.mechanisms[name], self._pair_layouts(sub)
+            self.sweeps.append(_Sweep(sub, mech, layouts, self._split_pairs(sub, mech, layouts)))
         # 3-D: the same sweeps with the z pair sub-steps moved before the x
         # ones, taken in the steps whose axis-order bit is 1 (None in 2-D).
         lateral = [i for i, s in enumerate(self.sweeps) if s.substep.flip and s.substep.axis in (0, 2)]
@@ -149,6 +156,23 @@ class Simulation:
             both = (np.concatenate([lo0, lo1])[order], np.concatenate([g0, g1])[order])
             return {mechanisms.BOTH: (both, low0 or low1, high0 or high1)}
         return layout
+
+    def _split_pairs(self, sub, mech, layouts):
+        """{parity: (inner pairs, edge pairs)} of a pair sub-step whose
+        mechanism says its pairs read their own two columns only and its
+        apply sends no message (an optional method,
+        pairs_read_only_their_columns(substep)); the edge pairs have a
+        column in the halo.  The pairs of one parity are disjoint, so
+        running the inner ones first changes no bit (not so for BOTH)."""
+        reads_own = getattr(mech, "pairs_read_only_their_columns", None)
+        if sub.axis is None or sub.parity == mechanisms.BOTH or reads_own is None or not reads_own(sub):
+            return {}
+        h, n = self.decomp.halo[sub.axis], self.decomp.local_shape[sub.axis]
+        split = {}
+        for parity, ((lo, gid), _, _) in layouts.items():
+            edge = (lo == h - 1) | (lo == h + n - 1)        # the upper cell, or the lower one, in the halo
+            split[parity] = ((lo[~edge], gid[~edge]), (lo[edge], gid[edge]))
+        return split
 
     def _parity(self, sub):
         """The parity a sub-step takes in the current step."""
@@ -206,14 +230,38 @@ class Simulation:
         """The RNG arguments of a kernel call: (key0, key1, step, sub-step)."""
         return (self.key[0], self.key[1], step, substep_id)
 
-    def _refresh_halo(self, axis, low, high):
+    def _start_halo(self, axis, low, high):
+        """Pack and start the lattice's halo refresh along axis (the plan
+        to finish, or None when no message is needed)."""
         t0 = time.perf_counter()
-        for index in exchange_axis(self.cells, self.decomp, axis, low, high):
-            sl = [slice(None)] * 3
-            sl[axis] = index
-            sl = tuple(sl)
-            self.counts[sl] = np.count_nonzero(self.cells[sl], axis=-1)
+        plan = halo_plan(self.cells, self.decomp, axis, low, high)
+        if plan is not None:
+            plan.start(self.cells)
         self.halo_seconds += time.perf_counter() - t0
+        return plan
+
+    def _finish_halo(self, plan):
+        """Wait for a started refresh, unpack it and count the received columns."""
+        if plan is None:
+            return
+        t0 = time.perf_counter()
+        self._recount_halo(plan.axis, plan.finish(self.cells))
+        self.halo_seconds += time.perf_counter() - t0
+
+    def _refresh_halo(self, axis, low, high):
+        self._finish_halo(self._start_halo(axis, low, high))
+
+    def _recount_halo(self, axis, indices):
+        """The counts of the received halo slabs, from their cells (a kernel
+        over a box: np.count_nonzero along M made a boolean temporary)."""
+        for index in indices:
+            key = (self.cells.shape, axis, index)
+            box = self._recount_boxes.get(key)
+            if box is None:
+                box = np.array([[0, n] for n in self.cells.shape[:3]], dtype=np.int64)
+                box[axis] = (index, index + 1)
+                self._recount_boxes[key] = box
+            count_columns(self.cells, self.counts, box)
 
     def step(self, n=1):
         """Advance n time steps."""
@@ -227,13 +275,27 @@ class Simulation:
             if self._z_first is not None and step_bit(self.key[0], self.key[1], step, AXIS_ORDER_TAG):
                 sweeps = self._z_first
             for sweep in sweeps:
-                pairs, need_low, need_high = sweep.layouts[self._parity(sweep.substep)]
+                parity = self._parity(sweep.substep)
+                pairs, need_low, need_high = sweep.layouts[parity]
+                plan = split = None
                 if pairs is not None:
-                    self._refresh_halo(sweep.substep.axis, need_low, need_high)
+                    plan = self._start_halo(sweep.substep.axis, need_low, need_high)
+                    split = sweep.split.get(parity) if plan is not None and self.overlap_halo else None
+                    if split is None:
+                        self._finish_halo(plan)
                 # Also with no pairs on this rank: apply may take part in a
                 # collective (a shared field), which every rank must enter.
                 t0 = time.perf_counter()
-                p, changed = sweep.mechanism.apply(sweep.substep, step, pairs)
+                if split is None:
+                    p, changed = sweep.mechanism.apply(sweep.substep, step, pairs)
+                else:
+                    # The pairs that read no halo while it travels, then the rest.
+                    p, changed = sweep.mechanism.apply(sweep.substep, step, split[0])
+                    self.busy_seconds += time.perf_counter() - t0
+                    self._finish_halo(plan)
+                    t0 = time.perf_counter()
+                    p_edge, changed_edge = sweep.mechanism.apply(sweep.substep, step, split[1])
+                    p, changed = max(p, p_edge), changed or changed_edge
                 self.busy_seconds += time.perf_counter() - t0
                 p_max = max(p_max, p)
                 if changed:

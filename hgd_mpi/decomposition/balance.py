@@ -43,7 +43,7 @@ from mpi4py import MPI
 
 from ..kernels.stats import count_columns
 from .cartesian import CartesianDecomposition
-from .halo import exchange_all, exchange_axis
+from .halo import exchange_all, exchange_axis, free_halo_plans
 from .owned_block import OwnedBlock
 
 # Work units of one cell per step (docs/parallel.md: kernel time of a
@@ -233,6 +233,7 @@ def rebalance(sim, cuts):
     cells = np.zeros(new.padded_shape + (sim.M,), dtype=sim.cells.dtype)
     move_block(sim.cells[old.owned_slices()], old, new, cells[new.owned_slices()])
     exchange_all(cells, new)
+    free_halo_plans(old)
     sim.decomp = new
     sim.cells = cells
     # Halos included, without np.count_nonzero's lattice-size temporary.

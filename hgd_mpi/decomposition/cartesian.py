@@ -99,6 +99,9 @@ class CartesianDecomposition:
         self.local_shape = tuple(self.cuts[a][self.coords[a] + 1] - self.offset[a] for a in range(3))
         # (low, high) neighbour ranks per axis; MPI.PROC_NULL at a wall.
         self.neighbours = tuple(self.comm.Shift(a, 1) for a in range(3))
+        # Halo exchange plans (buffers and persistent requests) made on this
+        # decomposition, by array shape, dtype, axis and sides (halo.py).
+        self.halo_plans = {}
 
     @property
     def padded_shape(self):

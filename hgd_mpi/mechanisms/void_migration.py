@@ -599,6 +599,14 @@ class VoidMigration(Mechanism):
         self.sim.decomp.comm.Allreduce(present, everywhere, op=MPI.MAX)
         return np.nonzero(everywhere)[0]
 
+    def pairs_read_only_their_columns(self, substep):
+        """A sideways sub-step whose gate window comes without a message (no
+        neighbour along y, no slope read across the pair): its pairs read
+        and write their own two columns only, so Simulation.step may run
+        those away from the block's edge while the halo travels."""
+        _, lo_rank, hi_rank = self._wide_layout
+        return substep.axis in (Z_AXIS, X_AXIS) and lo_rank is None and hi_rank is None and not self.cross_axes
+
     def apply(self, substep, step, pairs):
         draw = self.sim.draw(step, substep.id)
         if substep.axis == Y_AXIS:

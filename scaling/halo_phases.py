@@ -1,0 +1,148 @@
+"""Where a rank's CPU time goes in a step, halo exchange phase by phase:
+
+    mpirun -n 2 python scaling/halo_phases.py                   # the benchmark collapse, dynamic balance
+    mpirun -n 2 python scaling/halo_phases.py --balance off --steps 1000
+
+The collapse of scaling/benchmark.py (100 x 50, M = 100) stepped one step at
+a time after --warmup steps; every rank records CPU time (time.thread_time:
+a shared machine's waits for a core are left out) per step:
+
+- step: the whole step;
+- work: inside the mechanisms' sub-steps (Mechanism.apply);
+- halo: inside Simulation._refresh_halo, and of it
+  - wait: MPI.Request.Waitall (Open MPI polls while it waits, so waiting for
+    a partner that is still computing costs CPU time here),
+  - pack: copying the sent slabs into the send buffers and starting the
+    messages (HaloPlan.start; absent before the halo plans),
+  - unpack: the received slabs into the halo (HaloPlan.finish's copy),
+  - recount: the received columns' grain counts (Simulation._recount_halo;
+    absent where it is not a function of its own);
+  the rest of halo (halo_other) is Python dispatch between them;
+- other: step - work - halo (the step loop, parities, the balance check).
+
+It also prints, from the per-step work of the two ranks, the mean over the
+steps of max(work) - mean(work): what the ranks must wait for each other in
+a step when they meet once a step, even with balanced totals (the
+within-step imbalance).  One JSON line (rank 0): per rank, the medians over
+--rounds rounds of the mean CPU us per step of each phase.
+"""
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):          # run as `python scaling/halo_phases.py`
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+class _Clock:
+    """CPU seconds added up per phase name."""
+
+    def __init__(self):
+        self.seconds = {}
+
+    def add(self, name, seconds):
+        self.seconds[name] = self.seconds.get(name, 0.0) + seconds
+
+    def wrap(self, name, function):
+        def timed(*args, **kwargs):
+            t0 = time.thread_time()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                self.add(name, time.thread_time() - t0)
+        return timed
+
+
+class _TimedWaitall:
+    """Stands in for the MPI module inside decomposition/halo.py: Waitall
+    timed, everything else MPI's own."""
+
+    def __init__(self, mpi, clock):
+        self._mpi, self._clock = mpi, clock
+        wait = clock.wrap("wait", mpi.Request.Waitall)
+        self.Request = type("Request", (), {"Waitall": staticmethod(wait)})
+
+    def __getattr__(self, name):
+        return getattr(self._mpi, name)
+
+
+def _instrument_modules(clock):
+    """Wrap the module-level phases once (in this process only)."""
+    from mpi4py import MPI
+
+    from hgd_mpi.decomposition import halo
+    halo.MPI = _TimedWaitall(MPI, clock)
+    plan = getattr(halo, "HaloPlan", None)
+    if plan is not None:
+        plan.start = clock.wrap("pack", plan.start)
+        plan.unpack = clock.wrap("unpack", plan.unpack)
+
+
+def _instrument(sim, clock):
+    """Wrap one Simulation's phases."""
+    sim._refresh_halo = clock.wrap("halo", sim._refresh_halo)
+    if hasattr(sim, "_recount_halo"):
+        sim._recount_halo = clock.wrap("recount", sim._recount_halo)
+    for mech in {id(s.mechanism): s.mechanism for s in sim.sweeps}.values():
+        mech.apply = clock.wrap("work", mech.apply)
+
+
+def one_round(comm, clock, balance, steps, warmup):
+    from hgd_mpi import Simulation
+    from scaling.benchmark import SCENES
+    import numpy as np
+    scene = dict(SCENES["collapse"][0], run={"balance": balance})
+    sim = Simulation(scene, comm=comm)
+    sim.step(warmup)
+    clock.seconds.clear()
+    _instrument(sim, clock)
+    work = np.zeros(steps)
+    comm.Barrier()
+    t0 = time.thread_time()
+    for k in range(steps):
+        before = clock.seconds.get("work", 0.0)
+        sim.step(1)
+        work[k] = clock.seconds.get("work", 0.0) - before
+    total = time.thread_time() - t0
+    per_step = {name: 1e6 * s / steps for name, s in clock.seconds.items()}
+    per_step["step"] = 1e6 * total / steps
+    per_step["other"] = per_step["step"] - per_step.get("work", 0.0) - per_step.get("halo", 0.0)
+    per_step["halo_other"] = per_step.get("halo", 0.0) - sum(per_step.get(k, 0.0)
+                                                              for k in ("wait", "pack", "unpack", "recount"))
+    works = np.array(comm.allgather(work))
+    per_step["within_step_wait"] = 1e6 * float(np.mean(works.max(axis=0) - works.mean(axis=0)))
+    return per_step, sim.decomp.cuts[2]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=2000, help="timed steps per round (default: 2000)")
+    p.add_argument("--warmup", type=int, default=100, help="untimed steps first (default: 100)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds, each a fresh Simulation (default: 3)")
+    p.add_argument("--balance", default="dynamic", choices=("off", "static", "dynamic"),
+                   help="[run] balance (default: dynamic)")
+    args = p.parse_args()
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    rounds, cuts, clock = [], None, _Clock()
+    _instrument_modules(clock)
+    for _ in range(args.rounds):
+        per_step, cuts = one_round(comm, clock, args.balance, args.steps, args.warmup)
+        rounds.append(per_step)
+    everyone = comm.gather(rounds, root=0)
+    if comm.Get_rank() == 0:
+        names = sorted({k for r in everyone for rnd in r for k in rnd})
+        out = {"scene": "collapse 100x50, M = 100", "ranks": comm.Get_size(), "balance": args.balance,
+               "steps": args.steps, "rounds": args.rounds, "cuts_x_at_end": list(cuts)}
+        for rank, r in enumerate(everyone):
+            out[f"rank{rank}_cpu_us_per_step"] = {
+                k: round(statistics.median(rnd.get(k, 0.0) for rnd in r), 2) for k in names}
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
