@@ -23,7 +23,7 @@ from . import mechanisms
 from . import sizes as size_codes
 from .config import load_scene
 from .decomposition import CartesianDecomposition
-from .decomposition.halo import halo_plan
+from .decomposition.halo import direct_halo_plan
 from .decomposition.balance import Balancer
 from .fields import NO_FACES, FieldWindow, reads as field_reads
 from .initial import fill_initial, zeroed_lattice
@@ -89,7 +89,6 @@ class Simulation:
                           | set(field_reads(sc)))
         self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
         self.overlap_halo = True        # run the pairs that read no halo while it travels (same bits)
-        self._recount_boxes = {}
         self.busy_seconds = 0.0         # wall time in sub-steps' apply (the measured work of [run] balance)
         self.balance_seconds = 0.0      # wall time choosing cuts and moving blocks
         # [output] fields: the per-face move counts the kernels add to (fields.py);
@@ -231,37 +230,27 @@ class Simulation:
         return (self.key[0], self.key[1], step, substep_id)
 
     def _start_halo(self, axis, low, high):
-        """Pack and start the lattice's halo refresh along axis (the plan
-        to finish, or None when no message is needed)."""
+        """Start the refresh of the lattice's halo along axis, its cells and
+        their counts (the neighbour's counts of its own columns, which it
+        keeps exact, so no recount here): the plan to finish, or None when
+        no message is needed."""
         t0 = time.perf_counter()
-        plan = halo_plan(self.cells, self.decomp, axis, low, high)
+        plan = direct_halo_plan((self.cells, self.counts), self.decomp, axis, low, high)
         if plan is not None:
-            plan.start(self.cells)
+            plan.start()
         self.halo_seconds += time.perf_counter() - t0
         return plan
 
     def _finish_halo(self, plan):
-        """Wait for a started refresh, unpack it and count the received columns."""
+        """Wait for a started refresh (the halo is then in place)."""
         if plan is None:
             return
         t0 = time.perf_counter()
-        self._recount_halo(plan.axis, plan.finish(self.cells))
+        plan.finish()
         self.halo_seconds += time.perf_counter() - t0
 
     def _refresh_halo(self, axis, low, high):
         self._finish_halo(self._start_halo(axis, low, high))
-
-    def _recount_halo(self, axis, indices):
-        """The counts of the received halo slabs, from their cells (a kernel
-        over a box: np.count_nonzero along M made a boolean temporary)."""
-        for index in indices:
-            key = (self.cells.shape, axis, index)
-            box = self._recount_boxes.get(key)
-            if box is None:
-                box = np.array([[0, n] for n in self.cells.shape[:3]], dtype=np.int64)
-                box[axis] = (index, index + 1)
-                self._recount_boxes[key] = box
-            count_columns(self.cells, self.counts, box)
 
     def step(self, n=1):
         """Advance n time steps."""

@@ -2,6 +2,8 @@
 
     mpirun -n 2 python scaling/halo_phases.py                   # the benchmark collapse, dynamic balance
     mpirun -n 2 python scaling/halo_phases.py --balance off --steps 1000
+    mpirun -n 2 python scaling/halo_phases.py --overlap off     # no inner pairs while the halo travels
+    mpirun -n 2 python scaling/halo_phases.py --exchange-only 5000    # one halo refresh alone
 
 The collapse of scaling/benchmark.py (100 x 50, M = 100) stepped one step at
 a time after --warmup steps; every rank records CPU time (time.thread_time:
@@ -9,7 +11,8 @@ a shared machine's waits for a core are left out) per step:
 
 - step: the whole step;
 - work: inside the mechanisms' sub-steps (Mechanism.apply);
-- halo: inside Simulation._refresh_halo, and of it
+- halo: inside Simulation._refresh_halo (_start_halo and _finish_halo
+  with the halo plans), and of it
   - wait: MPI.Request.Waitall (Open MPI polls while it waits, so waiting for
     a partner that is still computing costs CPU time here),
   - pack: copying the sent slabs into the send buffers and starting the
@@ -18,7 +21,8 @@ a shared machine's waits for a core are left out) per step:
   - recount: the received columns' grain counts (Simulation._recount_halo;
     absent where it is not a function of its own);
   the rest of halo (halo_other) is Python dispatch between them;
-- other: step - work - halo (the step loop, parities, the balance check).
+- other: step - work - halo (the step loop, parities, the balance check);
+- not_waiting: step - wait, the CPU a rank spends on its own.
 
 It also prints, from the per-step work of the two ranks, the mean over the
 steps of max(work) - mean(work): what the ranks must wait for each other in
@@ -83,19 +87,25 @@ def _instrument_modules(clock):
 
 def _instrument(sim, clock):
     """Wrap one Simulation's phases."""
-    sim._refresh_halo = clock.wrap("halo", sim._refresh_halo)
+    if hasattr(sim, "_start_halo"):           # the halo plans: start and finish apart
+        sim._start_halo = clock.wrap("halo", sim._start_halo)
+        sim._finish_halo = clock.wrap("halo", sim._finish_halo)
+    else:
+        sim._refresh_halo = clock.wrap("halo", sim._refresh_halo)
     if hasattr(sim, "_recount_halo"):
         sim._recount_halo = clock.wrap("recount", sim._recount_halo)
     for mech in {id(s.mechanism): s.mechanism for s in sim.sweeps}.values():
         mech.apply = clock.wrap("work", mech.apply)
 
 
-def one_round(comm, clock, balance, steps, warmup):
+def one_round(comm, clock, balance, steps, warmup, overlap):
     from hgd_mpi import Simulation
     from scaling.benchmark import SCENES
     import numpy as np
     scene = dict(SCENES["collapse"][0], run={"balance": balance})
     sim = Simulation(scene, comm=comm)
+    if hasattr(sim, "overlap_halo"):
+        sim.overlap_halo = overlap
     sim.step(warmup)
     clock.seconds.clear()
     _instrument(sim, clock)
@@ -110,11 +120,32 @@ def one_round(comm, clock, balance, steps, warmup):
     per_step = {name: 1e6 * s / steps for name, s in clock.seconds.items()}
     per_step["step"] = 1e6 * total / steps
     per_step["other"] = per_step["step"] - per_step.get("work", 0.0) - per_step.get("halo", 0.0)
+    per_step["not_waiting"] = per_step["step"] - per_step.get("wait", 0.0)
     per_step["halo_other"] = per_step.get("halo", 0.0) - sum(per_step.get(k, 0.0)
                                                               for k in ("wait", "pack", "unpack", "recount"))
     works = np.array(comm.allgather(work))
     per_step["within_step_wait"] = 1e6 * float(np.mean(works.max(axis=0) - works.mean(axis=0)))
     return per_step, sim.decomp.cuts[2]
+
+
+def exchange_only(comm, balance, repeats, warmup):
+    """The lattice's halo refresh along x alone, `repeats` times, each after
+    a barrier so that both ranks enter it together: the median CPU us of one
+    refresh (Simulation._refresh_halo: pack, messages, unpack, recount),
+    without the waiting for a partner that a step adds."""
+    import numpy as np
+
+    from hgd_mpi import Simulation
+    from scaling.benchmark import SCENES
+    sim = Simulation(dict(SCENES["collapse"][0], run={"balance": balance}), comm=comm)
+    sim.step(warmup)
+    cpu = np.zeros(repeats)
+    for k in range(repeats):
+        comm.Barrier()
+        t0 = time.thread_time()
+        sim._refresh_halo(2, True, True)
+        cpu[k] = time.thread_time() - t0
+    return 1e6 * float(np.median(cpu))
 
 
 def main():
@@ -124,19 +155,29 @@ def main():
     p.add_argument("--rounds", type=int, default=3, help="rounds, each a fresh Simulation (default: 3)")
     p.add_argument("--balance", default="dynamic", choices=("off", "static", "dynamic"),
                    help="[run] balance (default: dynamic)")
+    p.add_argument("--overlap", default="on", choices=("on", "off"),
+                   help="Simulation.overlap_halo: inner pairs while the halo travels (default: on)")
+    p.add_argument("--exchange-only", type=int, metavar="N", default=0,
+                   help="instead: N halo refreshes alone after barriers, the median CPU us of one")
     args = p.parse_args()
     from mpi4py import MPI
     comm = MPI.COMM_WORLD
+    if args.exchange_only:
+        us = comm.gather(exchange_only(comm, args.balance, args.exchange_only, args.warmup), root=0)
+        if comm.Get_rank() == 0:
+            print(json.dumps({"scene": "collapse 100x50, M = 100", "ranks": comm.Get_size(),
+                              "exchange_only": args.exchange_only, "refresh_cpu_us_median": [round(u, 2) for u in us]}))
+        return 0
     rounds, cuts, clock = [], None, _Clock()
     _instrument_modules(clock)
     for _ in range(args.rounds):
-        per_step, cuts = one_round(comm, clock, args.balance, args.steps, args.warmup)
+        per_step, cuts = one_round(comm, clock, args.balance, args.steps, args.warmup, args.overlap == "on")
         rounds.append(per_step)
     everyone = comm.gather(rounds, root=0)
     if comm.Get_rank() == 0:
         names = sorted({k for r in everyone for rnd in r for k in rnd})
         out = {"scene": "collapse 100x50, M = 100", "ranks": comm.Get_size(), "balance": args.balance,
-               "steps": args.steps, "rounds": args.rounds, "cuts_x_at_end": list(cuts)}
+               "steps": args.steps, "rounds": args.rounds, "overlap": args.overlap, "cuts_x_at_end": list(cuts)}
         for rank, r in enumerate(everyone):
             out[f"rank{rank}_cpu_us_per_step"] = {
                 k: round(statistics.median(rnd.get(k, 0.0) for rnd in r), 2) for k in names}

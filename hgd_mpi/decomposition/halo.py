@@ -18,8 +18,10 @@ import time
 
 import numpy as np
 from mpi4py import MPI
+from mpi4py.util.dtlib import from_numpy_dtype
 
 _TAG_UP, _TAG_DOWN = 11, 12
+_TAG_DIRECT = 40          # DirectHaloPlan: 40 + 2 i (up) and 41 + 2 i (down) for its i-th array
 
 
 def _slab(array, axis, index):
@@ -90,6 +92,82 @@ class HaloPlan:
         for request in self.requests:
             request.Free()
         self.requests, self.sides = [], []
+
+
+class DirectHaloPlan:
+    """The messages of one halo refresh of the given C-contiguous arrays
+    themselves (all with the same leading (z, y, x) shape) along `axis`:
+    MPI subarray datatypes read the sent slabs from the arrays and write
+    the received ones into their halos, so no copy runs in Python.  Its
+    persistent requests hold the arrays' memory: the plan keeps references
+    to them, and is only for arrays that live as long as the decomposition
+    (the lattice and its counts).  Same interface as HaloPlan."""
+
+    def __init__(self, decomp, arrays, axis, low, high):
+        h = decomp.halo[axis]
+        n = decomp.local_shape[axis]
+        lo_rank, hi_rank = decomp.neighbours[axis]
+        self.decomp, self.axis, self.arrays = decomp, axis, tuple(arrays)
+        self.requests, self.types, self.received = [], [], []
+        sides = []
+        if h and low and lo_rank != MPI.PROC_NULL:
+            sides.append((h, 0, lo_rank, 0, 1))
+        if h and high and hi_rank != MPI.PROC_NULL:
+            sides.append((h + n - 1, h + n, hi_rank, 1, 0))
+        for send_index, recv_index, peer, recv_up, send_up in sides:
+            for i, array in enumerate(self.arrays):
+                tag = _TAG_DIRECT + 2 * i
+                self.requests.append(decomp.comm.Recv_init([array, 1, self._slab_type(array, recv_index)],
+                                                           source=peer, tag=tag + recv_up))
+                self.requests.append(decomp.comm.Send_init([array, 1, self._slab_type(array, send_index)],
+                                                           dest=peer, tag=tag + send_up))
+            self.received.append(recv_index)
+        self.in_flight = False
+
+    def _slab_type(self, array, index):
+        if not array.flags.c_contiguous:
+            raise ValueError("a direct halo plan needs C-contiguous arrays")
+        base = from_numpy_dtype(array.dtype)
+        sizes = list(array.shape)
+        subsizes, starts = list(sizes), [0] * len(sizes)
+        subsizes[self.axis], starts[self.axis] = 1, index
+        slab = base.Create_subarray(sizes, subsizes, starts).Commit()
+        if not base.is_predefined:
+            base.Free()
+        self.types.append(slab)
+        return slab
+
+    def start(self, arrays=None):
+        if self.in_flight:
+            raise RuntimeError("a halo plan was started twice without finish()")
+        MPI.Prequest.Startall(self.requests)
+        self.in_flight = True
+
+    def finish(self, arrays=None):
+        t0 = time.perf_counter()
+        MPI.Request.Waitall(self.requests)
+        self.in_flight = False
+        count_exchange(self.decomp, time.perf_counter() - t0)
+        return self.received
+
+    def free(self):
+        for request in self.requests:
+            request.Free()
+        for slab in self.types:
+            slab.Free()
+        self.requests, self.types, self.arrays = [], [], ()
+
+
+def direct_halo_plan(arrays, decomp, axis, low=True, high=True):
+    """The decomposition's DirectHaloPlan for `arrays` along `axis` (made
+    the first time, cached on decomp: the plan holds the arrays, so their
+    ids stay theirs), or None when no message is needed."""
+    key = ("direct", tuple(id(a) for a in arrays), axis, bool(low), bool(high))
+    plans = decomp.halo_plans
+    plan = plans.get(key)
+    if plan is None:
+        plan = plans[key] = DirectHaloPlan(decomp, arrays, axis, low, high)
+    return plan if plan.requests else None
 
 
 def halo_plan(array, decomp, axis, low=True, high=True):
