@@ -23,7 +23,7 @@ from . import mechanisms
 from . import sizes as size_codes
 from .config import load_scene
 from .decomposition import CartesianDecomposition
-from .decomposition.halo import direct_halo_plan
+from .decomposition.halo import complete_sends, lattice_halo_plan
 from .decomposition.balance import Balancer
 from .fields import NO_FACES, FieldWindow, reads as field_reads
 from .initial import fill_initial, zeroed_lattice
@@ -233,9 +233,13 @@ class Simulation:
         """Start the refresh of the lattice's halo along axis, its cells and
         their counts (the neighbour's counts of its own columns, which it
         keeps exact, so no recount here): the plan to finish, or None when
-        no message is needed."""
+        no message is needed.  The cells arrive straight in their halo (no
+        pair that runs before finish reads it); the counts through a buffer
+        (the gate window's copy of the counts reads their halo first)."""
+        if not (low or high):
+            return None
         t0 = time.perf_counter()
-        plan = direct_halo_plan((self.cells, self.counts), self.decomp, axis, low, high)
+        plan = lattice_halo_plan((self.cells, self.counts), self.decomp, axis, low, high, direct=(True, False))
         if plan is not None:
             plan.start()
         self.halo_seconds += time.perf_counter() - t0
@@ -302,6 +306,7 @@ class Simulation:
                 self.field_window.sample()
             self.step_index += 1
             self.balancer.after_step()
+        complete_sends(self.decomp)         # no request left running between calls
 
     # ---------------------------------------------------------- state
     def set_owned_cells(self, codes):

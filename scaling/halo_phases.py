@@ -12,17 +12,17 @@ a shared machine's waits for a core are left out) per step:
 - step: the whole step;
 - work: inside the mechanisms' sub-steps (Mechanism.apply);
 - halo: inside Simulation._refresh_halo (_start_halo and _finish_halo
-  with the halo plans), and of it
-  - wait: MPI.Request.Waitall (Open MPI polls while it waits, so waiting for
-    a partner that is still computing costs CPU time here),
-  - pack: copying the sent slabs into the send buffers and starting the
-    messages (HaloPlan.start; absent before the halo plans),
-  - unpack: the received slabs into the halo (HaloPlan.finish's copy),
-  - recount: the received columns' grain counts (Simulation._recount_halo;
-    absent where it is not a function of its own);
-  the rest of halo (halo_other) is Python dispatch between them;
-- other: step - work - halo (the step loop, parities, the balance check);
-- not_waiting: step - wait, the CPU a rank spends on its own.
+  with the lattice's halo plans), and of it
+  - before the plans: wait, in MPI.Request.Waitall (Open MPI polls while
+    it waits, so waiting for a partner that is still computing costs CPU
+    time here), and halo_other, the rest: allocating and packing the
+    buffers, posting, unpacking, the recount of the received columns;
+  - with the plans: start (LatticeHaloPlan.start: completing the last
+    step's sends, packing, starting the messages), of it send_wait (the
+    completion of the sends, complete_sends, also called once at the end
+    of Simulation.step), and finish (waiting for the receives, the counts
+    into the halo), halo_other the Python between them;
+- other: step - work - halo (the step loop, parities, the balance check).
 
 It also prints, from the per-step work of the two ranks, the mean over the
 steps of max(work) - mean(work): what the ranks must wait for each other in
@@ -78,11 +78,13 @@ def _instrument_modules(clock):
     from mpi4py import MPI
 
     from hgd_mpi.decomposition import halo
-    halo.MPI = _TimedWaitall(MPI, clock)
-    plan = getattr(halo, "HaloPlan", None)
-    if plan is not None:
-        plan.start = clock.wrap("pack", plan.start)
-        plan.unpack = clock.wrap("unpack", plan.unpack)
+    lattice = getattr(halo, "LatticeHaloPlan", None)
+    if lattice is None:                 # before the lattice plans: every Waitall
+        halo.MPI = _TimedWaitall(MPI, clock)
+        return
+    lattice.complete_sends = clock.wrap("send_wait", lattice.complete_sends)
+    lattice.start = clock.wrap("start", lattice.start)
+    lattice.finish = clock.wrap("finish", lattice.finish)
 
 
 def _instrument(sim, clock):
@@ -98,7 +100,7 @@ def _instrument(sim, clock):
         mech.apply = clock.wrap("work", mech.apply)
 
 
-def one_round(comm, clock, balance, steps, warmup, overlap):
+def one_round(comm, clock, balance, steps, warmup, overlap, plain=False):
     from hgd_mpi import Simulation
     from scaling.benchmark import SCENES
     import numpy as np
@@ -108,6 +110,14 @@ def one_round(comm, clock, balance, steps, warmup, overlap):
         sim.overlap_halo = overlap
     sim.step(warmup)
     clock.seconds.clear()
+    if plain:
+        comm.Barrier()
+        t0, wall = time.thread_time(), time.perf_counter()
+        sim.step(steps)
+        per_step = {"step": 1e6 * (time.thread_time() - t0) / steps}
+        comm.Barrier()
+        per_step["wall"] = 1e6 * (time.perf_counter() - wall) / steps
+        return per_step, sim.decomp.cuts[2]
     _instrument(sim, clock)
     work = np.zeros(steps)
     comm.Barrier()
@@ -120,9 +130,8 @@ def one_round(comm, clock, balance, steps, warmup, overlap):
     per_step = {name: 1e6 * s / steps for name, s in clock.seconds.items()}
     per_step["step"] = 1e6 * total / steps
     per_step["other"] = per_step["step"] - per_step.get("work", 0.0) - per_step.get("halo", 0.0)
-    per_step["not_waiting"] = per_step["step"] - per_step.get("wait", 0.0)
     per_step["halo_other"] = per_step.get("halo", 0.0) - sum(per_step.get(k, 0.0)
-                                                              for k in ("wait", "pack", "unpack", "recount"))
+                                                              for k in ("wait", "start", "finish"))
     works = np.array(comm.allgather(work))
     per_step["within_step_wait"] = 1e6 * float(np.mean(works.max(axis=0) - works.mean(axis=0)))
     return per_step, sim.decomp.cuts[2]
@@ -159,6 +168,8 @@ def main():
                    help="Simulation.overlap_halo: inner pairs while the halo travels (default: on)")
     p.add_argument("--exchange-only", type=int, metavar="N", default=0,
                    help="instead: N halo refreshes alone after barriers, the median CPU us of one")
+    p.add_argument("--plain", action="store_true",
+                   help="no phases: the CPU us of a step (and wall us) with nothing wrapped")
     args = p.parse_args()
     from mpi4py import MPI
     comm = MPI.COMM_WORLD
@@ -169,9 +180,11 @@ def main():
                               "exchange_only": args.exchange_only, "refresh_cpu_us_median": [round(u, 2) for u in us]}))
         return 0
     rounds, cuts, clock = [], None, _Clock()
-    _instrument_modules(clock)
+    if not args.plain:
+        _instrument_modules(clock)
     for _ in range(args.rounds):
-        per_step, cuts = one_round(comm, clock, args.balance, args.steps, args.warmup, args.overlap == "on")
+        per_step, cuts = one_round(comm, clock, args.balance, args.steps, args.warmup, args.overlap == "on",
+                                   args.plain)
         rounds.append(per_step)
     everyone = comm.gather(rounds, root=0)
     if comm.Get_rank() == 0:

@@ -21,7 +21,7 @@ from mpi4py import MPI
 from mpi4py.util.dtlib import from_numpy_dtype
 
 _TAG_UP, _TAG_DOWN = 11, 12
-_TAG_DIRECT = 40          # DirectHaloPlan: 40 + 2 i (up) and 41 + 2 i (down) for its i-th array
+_TAG_LATTICE = 40         # LatticeHaloPlan: 40 + 2 i (up) and 41 + 2 i (down) for its i-th array
 
 
 def _slab(array, axis, index):
@@ -94,21 +94,36 @@ class HaloPlan:
         self.requests, self.sides = [], []
 
 
-class DirectHaloPlan:
+class LatticeHaloPlan:
     """The messages of one halo refresh of the given C-contiguous arrays
-    themselves (all with the same leading (z, y, x) shape) along `axis`:
-    MPI subarray datatypes read the sent slabs from the arrays and write
-    the received ones into their halos, so no copy runs in Python.  Its
-    persistent requests hold the arrays' memory: the plan keeps references
-    to them, and is only for arrays that live as long as the decomposition
-    (the lattice and its counts).  Same interface as HaloPlan."""
+    (the lattice and its counts: the same leading (z, y, x) shape) along
+    `axis`, for a caller that works while they travel (Simulation.step).
 
-    def __init__(self, decomp, arrays, axis, low, high):
+    - The sent slabs are copied into send buffers, so the caller may change
+      its owned columns as soon as start() returns.
+    - Arrays with direct[i] are received straight into their halo through
+      an MPI subarray datatype (no copy in Python): nothing may read that
+      halo before finish().  The others are received into a buffer and
+      copied into the halo by finish().
+    - finish() waits for the receives only.  With Open MPI's shared-memory
+      transport a receive completes without the sender's help once the
+      sender has started, but a send completes only when the receiver next
+      enters MPI; waiting for the sends in finish() would make a rank that
+      arrives late wait for its partner's next MPI call (the end of the
+      partner's work in between).  The sends are completed at the next
+      start() (before their buffers are refilled) or by complete_sends().
+
+    Its persistent requests hold the arrays' memory: the plan keeps them
+    (cached on the decomposition by the arrays' ids, which stay theirs)."""
+
+    def __init__(self, decomp, arrays, axis, low, high, direct):
         h = decomp.halo[axis]
         n = decomp.local_shape[axis]
         lo_rank, hi_rank = decomp.neighbours[axis]
+        comm = decomp.comm
         self.decomp, self.axis, self.arrays = decomp, axis, tuple(arrays)
-        self.requests, self.types, self.received = [], [], []
+        self.recvs, self.sends, self.types, self.received = [], [], [], []
+        self.packs, self.unpacks = [], []           # (array, slab, buffer)
         sides = []
         if h and low and lo_rank != MPI.PROC_NULL:
             sides.append((h, 0, lo_rank, 0, 1))
@@ -116,17 +131,23 @@ class DirectHaloPlan:
             sides.append((h + n - 1, h + n, hi_rank, 1, 0))
         for send_index, recv_index, peer, recv_up, send_up in sides:
             for i, array in enumerate(self.arrays):
-                tag = _TAG_DIRECT + 2 * i
-                self.requests.append(decomp.comm.Recv_init([array, 1, self._slab_type(array, recv_index)],
-                                                           source=peer, tag=tag + recv_up))
-                self.requests.append(decomp.comm.Send_init([array, 1, self._slab_type(array, send_index)],
-                                                           dest=peer, tag=tag + send_up))
+                tag = _TAG_LATTICE + 2 * i
+                send = np.empty(array[_slab(array, axis, send_index)].shape, dtype=array.dtype)
+                self.packs.append((array, _slab(array, axis, send_index), send))
+                self.sends.append(comm.Send_init(send, dest=peer, tag=tag + send_up))
+                if direct[i]:
+                    target = [array, 1, self._slab_type(array, recv_index)]
+                else:
+                    target = np.empty_like(send)
+                    self.unpacks.append((array, _slab(array, axis, recv_index), target))
+                self.recvs.append(comm.Recv_init(target, source=peer, tag=tag + recv_up))
             self.received.append(recv_index)
-        self.in_flight = False
+        self.requests = self.recvs + self.sends
+        self.sending = self.in_flight = False
 
     def _slab_type(self, array, index):
         if not array.flags.c_contiguous:
-            raise ValueError("a direct halo plan needs C-contiguous arrays")
+            raise ValueError("a lattice halo plan receives only into C-contiguous arrays")
         base = from_numpy_dtype(array.dtype)
         sizes = list(array.shape)
         subsizes, starts = list(sizes), [0] * len(sizes)
@@ -137,37 +158,59 @@ class DirectHaloPlan:
         self.types.append(slab)
         return slab
 
-    def start(self, arrays=None):
+    def start(self):
         if self.in_flight:
             raise RuntimeError("a halo plan was started twice without finish()")
+        self.complete_sends()
+        for array, slab, send in self.packs:
+            np.copyto(send, array[slab])
         MPI.Prequest.Startall(self.requests)
-        self.in_flight = True
+        self.sending = self.in_flight = True
 
-    def finish(self, arrays=None):
+    def finish(self):
         t0 = time.perf_counter()
-        MPI.Request.Waitall(self.requests)
+        MPI.Request.Waitall(self.recvs)
         self.in_flight = False
         count_exchange(self.decomp, time.perf_counter() - t0)
+        for array, slab, recv in self.unpacks:
+            array[slab] = recv
         return self.received
 
+    def complete_sends(self):
+        if self.sending:
+            MPI.Request.Waitall(self.sends)
+            self.sending = False
+
     def free(self):
+        self.complete_sends()
         for request in self.requests:
             request.Free()
         for slab in self.types:
             slab.Free()
-        self.requests, self.types, self.arrays = [], [], ()
+        self.requests, self.recvs, self.sends, self.types = [], [], [], []
+        self.arrays, self.packs, self.unpacks = (), [], []
 
 
-def direct_halo_plan(arrays, decomp, axis, low=True, high=True):
-    """The decomposition's DirectHaloPlan for `arrays` along `axis` (made
-    the first time, cached on decomp: the plan holds the arrays, so their
-    ids stay theirs), or None when no message is needed."""
-    key = ("direct", tuple(id(a) for a in arrays), axis, bool(low), bool(high))
+def lattice_halo_plan(arrays, decomp, axis, low=True, high=True, direct=None):
+    """The decomposition's LatticeHaloPlan for `arrays` along `axis` (made
+    the first time, cached on decomp), or None when no message is needed.
+    direct: per array, whether it may be received straight into its halo
+    (default: all)."""
+    key = ("lattice", tuple(id(a) for a in arrays), axis, bool(low), bool(high))
     plans = decomp.halo_plans
     plan = plans.get(key)
     if plan is None:
-        plan = plans[key] = DirectHaloPlan(decomp, arrays, axis, low, high)
+        direct = (True,) * len(arrays) if direct is None else direct
+        plan = plans[key] = LatticeHaloPlan(decomp, arrays, axis, low, high, direct)
     return plan if plan.requests else None
+
+
+def complete_sends(decomp):
+    """Complete the sends that lattice plans left running (Simulation.step
+    calls it before it returns, so no request is pending outside it)."""
+    for plan in decomp.halo_plans.values():
+        if isinstance(plan, LatticeHaloPlan):
+            plan.complete_sends()
 
 
 def halo_plan(array, decomp, axis, low=True, high=True):
