@@ -5,8 +5,8 @@
     mpirun -n 2 python scaling/halo_phases.py --overlap off     # no inner pairs while the halo travels
     mpirun -n 2 python scaling/halo_phases.py --exchange-only 5000    # one halo refresh alone
 
-The collapse of scaling/benchmark.py (100 x 50, M = 100) stepped one step at
-a time after --warmup steps; every rank records CPU time (time.thread_time:
+The collapse of scaling/benchmark.py (100 x 50, M = 100) stepped --steps
+steps in one call after --warmup steps; every rank records CPU time (time.thread_time:
 a shared machine's waits for a core are left out) per step:
 
 - step: the whole step;
@@ -119,13 +119,22 @@ def one_round(comm, clock, balance, steps, warmup, overlap, plain=False):
         per_step["wall"] = 1e6 * (time.perf_counter() - wall) / steps
         return per_step, sim.decomp.cuts[2]
     _instrument(sim, clock)
-    work = np.zeros(steps)
+    # The work of each step, read at its end (the balance check runs
+    # there); the steps run in one call, as the step controller's chunks do
+    # (the last sends are completed when Simulation.step returns).
+    work, done = np.zeros(steps), [0, 0.0]
+    after_step = sim.balancer.after_step
+
+    def record():
+        if done[0] < steps:
+            now = clock.seconds.get("work", 0.0)
+            work[done[0]], done[1] = now - done[1], now
+            done[0] += 1
+        after_step()
+    sim.balancer.after_step = record
     comm.Barrier()
     t0 = time.thread_time()
-    for k in range(steps):
-        before = clock.seconds.get("work", 0.0)
-        sim.step(1)
-        work[k] = clock.seconds.get("work", 0.0) - before
+    sim.step(steps)
     total = time.thread_time() - t0
     per_step = {name: 1e6 * s / steps for name, s in clock.seconds.items()}
     per_step["step"] = 1e6 * total / steps

@@ -129,6 +129,69 @@ def test_pair_lists_agree_across_boundaries():
                 all_ranks_agree(ok, f"rank {COMM.rank}: pair lists disagree on axis {axis}")
 
 
+@pytest.mark.mpi(min_size=2)
+def test_lattice_plans_send_what_was_there_at_start_every_time():
+    """The lattice's plans (persistent requests, reused): each refresh
+    brings the neighbours' slabs as they were when it started, although the
+    owned block changes before it finishes (the sends go from buffers), into
+    the cells' halo directly and into the counts' halo through a buffer;
+    three rounds with new values each, so a reused request that sent stale
+    buffers would fail."""
+    from hgd_mpi.decomposition.halo import complete_sends, free_halo_plans, lattice_halo_plan
+    shape, periodic = (1, 9, 12), (False, True, True)
+    tested = 0
+    for dims in grids(shape):
+        d = CartesianDecomposition(COMM, shape, periodic, dims)
+        cells, counts = filled(d, depth=3), filled(d, depth=1)[..., 0].astype(np.int32)
+        owned = d.owned_slices()
+        for shift in (0, 1000, 2000):
+            cells[owned] += 1000 if shift else 0
+            counts[owned] += 1000 if shift else 0
+            for axis in range(3):
+                plan = lattice_halo_plan((cells, counts), d, axis, direct=(True, False))
+                if plan is None:
+                    continue
+                kept = cells[owned].copy(), counts[owned].copy()
+                plan.start()
+                cells[owned], counts[owned] = -7, -7          # the pairs that run meanwhile
+                plan.finish()
+                cells[owned], counts[owned] = kept
+            complete_sends(d)
+            exp = expected(d, 3)
+            exp[exp >= 0] += shift
+            exp_counts = expected(d, 1)[..., 0]
+            exp_counts[exp_counts >= 0] += shift
+            ok = np.array_equal(cells, exp) and np.array_equal(counts, exp_counts)
+            all_ranks_agree(ok, f"rank {COMM.rank}: grid {dims}, round +{shift}: lattice halo wrong")
+        all_ranks_agree(len(d.halo_plans) > 0, f"rank {COMM.rank}: grid {dims} made no plan")
+        free_halo_plans(d)
+        tested += 1
+    all_ranks_agree(tested > 0, f"no grid fits {shape} on {COMM.size} ranks")
+
+
+@pytest.mark.mpi(min_size=2)
+def test_inner_pairs_while_the_halo_travels_change_no_bit():
+    """Split along x, the sideways sub-step whose pairs straddle a block
+    boundary runs its inner pairs before the halo arrives, then the edge
+    pairs: the lattice after 80 steps is the same bit for bit as with the
+    whole sub-step after the halo (Simulation.overlap_halo = False)."""
+    from hgd_mpi import Simulation
+    scene = {"domain": {"shape": [8 * COMM.size, 12], "M": 20},
+             "physics": {"nu_cs": 0.5, "repose_angle": 30.0, "alpha": 4.0},
+             "grains": {"distribution": "mono", "size": 0.001},
+             "initial": {"kind": "column", "x": [0.0, 0.4], "y": [0.0, 1.0], "nu": 0.5}}
+    lattices = []
+    for overlap in (True, False):
+        sim = Simulation(scene, comm=COMM, grid=(COMM.size, 1))
+        sim.overlap_halo = overlap
+        split = any(s.split for s in sim.sweeps)
+        sim.step(80)
+        lattices.append(sim.gather(everywhere=True))
+    all_ranks_agree(split, f"rank {COMM.rank}: no sub-step split its pairs on a split along x")
+    all_ranks_agree(np.array_equal(*lattices), "the lattice differs with the inner pairs run first")
+    all_ranks_agree(np.count_nonzero(lattices[0][:, :, 4 * COMM.size:]) > 0, "the column did not spread")
+
+
 def test_too_many_ranks_for_the_columns_is_an_error():
     from hgd_mpi.decomposition import DecompositionError
     with pytest.raises(DecompositionError, match="more ranks than columns"):
