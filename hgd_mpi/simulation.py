@@ -8,7 +8,8 @@ per step), 4-5 (z pairs in 3-D, likewise; whether they run before or
 after the x pairs is drawn per step too), the grain-pair sweep of
 segregation and mixing 8-9 (like 0-1), crushing 20, outlet 30; the stress field -1, before all of them.  A pair
 sub-step is preceded by a halo exchange on the sides where one of its pairs
-straddles the block boundary; a column sub-step needs none.  Shared fields
+straddles the block boundary (where its mechanism allows, only its pairs
+with a column in the halo wait for it: _split_pairs); a column sub-step needs none.  Shared fields
 (the row profile: solid fraction of every global row and the lithostatic
 pressure, an allreduce of integer row counts) are computed when a mechanism first asks for them and dropped
 after any sub-step of a mechanism that changes column counts; a field a

@@ -5,14 +5,20 @@ so exchanging the axes one after another also fills edge and corner halos.
 Non-blocking sends and receives: a periodic ring of blocking Sendrecv calls
 made in the same order on every rank would wait on itself.
 
-An exchange runs a HaloPlan: contiguous send and receive buffers and
-persistent MPI requests (Send_init / Recv_init), made the first time an
-array of that shape and dtype is exchanged along that axis and side, then
-reused by every later exchange on the same decomposition (a step of the
-collapse on two ranks refreshes the same slab every step: allocating the
-buffers and building the requests each time cost more than the copy).
-start() packs and starts the messages, finish() waits and unpacks, so a
-caller can do work that reads no halo in between (Simulation.step).
+Exchanges run plans made once and reused by every later exchange on the
+same decomposition (cached on it, freed with it by a rebalance): buffers
+and persistent MPI requests (Send_init / Recv_init, started again with
+Startall), so an exchange allocates nothing and builds no request (a step
+of the collapse on two ranks refreshes the same slab every step; the
+allocations, the request set-up and the recount of the received columns
+cost more than the copy).
+
+- HaloPlan (exchange_axis, exchange_all): any array, by shape, dtype, axis
+  and sides.
+- LatticeHaloPlan (Simulation: the lattice and its counts, one message
+  round): start() and finish() apart, so the caller can run the pairs that
+  read no halo while the messages travel; the receives only are waited
+  for (see the class).
 """
 import time
 
