@@ -51,17 +51,13 @@ def _inside_kernels(sim, steps):
             inside[0] += time.process_time() - t0
             return result
         return call
-    mech = sim.mechanisms["void_migration"]
-    vertical = mech._vertical
     try:
         for name, kernel in originals.items():
             setattr(vm, name, timed(kernel))
-        mech._vertical = timed(vertical)
         total = _cpu_per_step(sim, steps)
     finally:
         for name, kernel in originals.items():
             setattr(vm, name, kernel)
-        mech._vertical = vertical
     return inside[0] / steps, total
 
 
