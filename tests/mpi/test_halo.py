@@ -174,12 +174,14 @@ def test_inner_pairs_while_the_halo_travels_change_no_bit():
     """Split along x, the sideways sub-step whose pairs straddle a block
     boundary runs its inner pairs before the halo arrives, then the edge
     pairs: the lattice after 80 steps is the same bit for bit as with the
-    whole sub-step after the halo (Simulation.overlap_halo = False)."""
+    whole sub-step after the halo (Simulation.overlap_halo = False).  The
+    column fills the first rank's 8 columns, so its flank spreads across
+    the first cut, through the pairs that wait for the halo."""
     from hgd_mpi import Simulation
     scene = {"domain": {"shape": [8 * COMM.size, 12], "M": 20},
              "physics": {"nu_cs": 0.5, "repose_angle": 30.0, "alpha": 4.0},
              "grains": {"distribution": "mono", "size": 0.001},
-             "initial": {"kind": "column", "x": [0.0, 0.4], "y": [0.0, 1.0], "nu": 0.5}}
+             "initial": {"kind": "column", "x": [0.0, 1.0 / COMM.size], "y": [0.0, 1.0], "nu": 0.5}}
     lattices = []
     for overlap in (True, False):
         sim = Simulation(scene, comm=COMM, grid=(COMM.size, 1))
@@ -189,7 +191,7 @@ def test_inner_pairs_while_the_halo_travels_change_no_bit():
         lattices.append(sim.gather(everywhere=True))
     all_ranks_agree(split, f"rank {COMM.rank}: no sub-step split its pairs on a split along x")
     all_ranks_agree(np.array_equal(*lattices), "the lattice differs with the inner pairs run first")
-    all_ranks_agree(np.count_nonzero(lattices[0][:, :, 4 * COMM.size:]) > 0, "the column did not spread")
+    all_ranks_agree(np.count_nonzero(lattices[0][:, :, 8:]) > 0, "no grain crossed the first cut")
 
 
 def test_too_many_ranks_for_the_columns_is_an_error():
