@@ -155,35 +155,13 @@ progress = false
 """
 
 
-# The drum in the lab frame ([rotation]: gravity along -y, the bed carried
-# round; tests/serial/test_rotation.py has its physics), fast enough (2
-# rad/s: the rim moves 0.04 cells a step) that in 300 steps the bed
-# crosses both cuts of the 2 x 2 grid along x and along y.
-LAB_DRUM = """
-[domain]
-shape = [20, 20]
-M = 12
-[physics]
-repose_angle = 30.0
-alpha = 3.0
-[grains]
-distribution = "bidisperse"
-sizes = [0.001, 0.002]
-[initial]
-kind = "layers"
-[[initial.layers]]
-y = [0.0, 0.6]
-nu = 0.45
-[rotation]
-rate = 2.0
-""" + drum_masks(20) + """
-[run]
-steps = 300
-snapshot_every = 100
-seed = 7
-plots = false
-progress = false
-"""
+# The drum in the lab frame: DRUM's bed and wall, gravity fixed along -y,
+# the bed carried round by [rotation] (tests/serial/test_rotation.py has
+# its physics), fast enough (2 rad/s: the rim moves 0.04 cells a step)
+# that in 300 steps the bed crosses both cuts of the 2 x 2 grid along x
+# and along y.
+LAB_DRUM = (DRUM.replace("gravity_angle = 80.0\ngravity_rotation = 2.0\n", "")
+            .replace("[run]", "[rotation]\nrate = 2.0\n[run]").replace("seed = 5", "seed = 7"))
 
 # One job's ranks run each scene of argv (scene, output folder, then the
 # rest of the `hgd-mpi run` arguments, the same for every scene) and
