@@ -45,29 +45,7 @@ def assert_rank_invariant(tmp_path, text, restart_ranks):
     on a 2x2 grid stopped at step 100 and restarted on restart_ranks ranks
     (two jobs: the 2x2 grid writes the snapshots up to step 100, the
     restarted run the rest): every snapshot bitwise equal."""
-    import tomllib
-    from hgd_mpi import Simulation
-    from mpi4py import MPI
-    data = tomllib.loads(text)
-    every, steps = data["run"]["snapshot_every"], data["run"]["steps"]
-    sim = Simulation(data, comm=MPI.COMM_SELF)
-    snapshots = [sim.gather().copy()]
-    for _ in range(steps // every):
-        sim.step(every)
-        snapshots.append(sim.gather().copy())
-    assert not np.array_equal(snapshots[0], snapshots[-1])
-    scene = write_scene(tmp_path / "scene.toml", text)
-    out = tmp_path / "restart"
-    assert GRIDS[3] == (4, "2x2")
-    r = mpirun(4, hgd("run", scene, "--output", out, "--grid", "2x2", "--stop-after", "100"))
-    assert r.returncode == 3, r.stderr[-3000:]
-    assert read_run(out)["lattice"].shape[0] == 100 // every + 1
-    r = mpirun(restart_ranks, hgd("run", scene, "--output", out, "--restart", out / "checkpoints"))
-    assert r.returncode == 0, r.stderr[-3000:]
-    run = read_run(out)
-    assert list(run["step"]) == list(range(0, steps + 1, every))
-    assert all(a.tobytes() == b.tobytes() for a, b in zip(run["lattice"], snapshots, strict=True))
-    return snapshots
+    return assert_rank_invariant_together(tmp_path, [text], restart_ranks)[0]
 
 
 # The chute with [dilatancy] (docs/model.md, "Dilatancy"): besides the
@@ -200,8 +178,11 @@ def assert_rank_invariant_together(tmp_path, texts, restart_ranks):
     pairs = [a for i, text in enumerate(texts)
              for a in (write_scene(tmp_path / f"scene{i}.toml", text), tmp_path / f"restart{i}")]
     n = str(len(texts))
+    assert GRIDS[3] == (4, "2x2")
     r = mpirun(4, [sys.executable, script, "3", n, *pairs, "--grid", "2x2", "--stop-after", "100"])
     assert r.returncode == 0, r.stderr[-3000:]
+    for i, (every, _, _) in enumerate(expected):
+        assert read_run(tmp_path / f"restart{i}")["lattice"].shape[0] == 100 // every + 1
     r = mpirun(restart_ranks, [sys.executable, script, "0", n, *pairs, "--restart", "{out}/checkpoints"])
     assert r.returncode == 0, r.stderr[-3000:]
     for i, (every, steps, snapshots) in enumerate(expected):
@@ -209,17 +190,6 @@ def assert_rank_invariant_together(tmp_path, texts, restart_ranks):
         assert list(run["step"]) == list(range(0, steps + 1, every))
         assert all(a.tobytes() == b.tobytes() for a, b in zip(run["lattice"], snapshots, strict=True))
     return [snapshots for *_, snapshots in expected]
-
-
-def test_a_rotating_drum_is_rank_invariant_and_restarts_on_another_rank_count(tmp_path):
-    # with [dilatancy] (its defaults): lifts towards -y once gravity points
-    # up, the friction gate read every step (the same job pair as without);
-    # and in the same jobs the drum in the lab frame ([rotation])
-    _, lab = assert_rank_invariant_together(tmp_path, [DRUM.replace("[run]", "[dilatancy]\n[run]"), LAB_DRUM], 2)
-    # The lab drum's bed turned: grains reached cells above the fill's top
-    # (row 12) on the rising side (x >= 10), and none on the other.
-    grains = (lab[-1][0] > 0).sum(axis=-1)
-    assert grains[13:, 10:].sum() > 0 and grains[13:, :8].sum() == 0
 
 
 # The mill: the small drum with crushing where grains land ([crushing]
@@ -233,6 +203,15 @@ min_size = 0.0002
 [run]""")
 
 
-def test_the_mill_crushes_where_grains_land_rank_invariantly_and_restarts_on_another_rank_count(tmp_path):
-    lattice = assert_rank_invariant(tmp_path, MILL, 2)[-1]
+def test_the_drums_and_the_mill_are_rank_invariant_and_restart_on_another_rank_count(tmp_path):
+    # One job pair for three scenes: the drum frame with [dilatancy] (its
+    # defaults: lifts towards -y once gravity points up, the friction gate
+    # read every step), the drum in the lab frame ([rotation]) and the mill.
+    _, lab, mill = assert_rank_invariant_together(
+        tmp_path, [DRUM.replace("[run]", "[dilatancy]\n[run]"), LAB_DRUM, MILL], 2)
+    # The lab drum's bed turned: grains reached cells above the fill's top
+    # (row 12) on the rising side (x >= 10), and none on the other.
+    grains = (lab[-1][0] > 0).sum(axis=-1)
+    assert grains[13:, 10:].sum() > 0 and grains[13:, :8].sum() == 0
+    lattice = mill[-1]
     assert np.unique(lattice[lattice > 0]).size > 2          # fragments: sizes the bed did not start with
