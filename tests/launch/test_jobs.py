@@ -142,14 +142,20 @@ progress = false
 """)
     out = tmp_path / "out"
     env = mpi_env()
-    env.pop("NUMBA_CACHE_DIR")           # the launcher then keeps a cache per output folder
+    warm = env.pop("NUMBA_CACHE_DIR")    # the launcher then keeps a cache per output folder
+    # That folder seeded with the suite's warm cache less the outlet
+    # kernels' entries: the launcher's warm-up has to write those back
+    # into it (from an empty folder it would compile everything, a minute).
+    cache = out / ".numba_cache"
+    shutil.copytree(warm, cache, ignore=lambda folder, names: [n for n in names if n.startswith("outlet.")])
+    assert not list(cache.rglob("outlet.*"))
     r = bash(JOBS / "local.sh", 2, scene, out, "--stop-after", "50", cwd=tmp_path, env=env)
     assert r.returncode == 3, r.stderr[-3000:]
     assert "stopped at step 50" in r.stdout
     r = bash(JOBS / "local.sh", 2, scene, out, cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "restarted from" in r.stdout and "at step 50" in r.stdout
-    assert (out / "snapshots.h5").is_file() and (out / ".numba_cache").is_dir()
+    assert (out / "snapshots.h5").is_file() and list(cache.rglob("outlet.*.nbi"))
 
 
 # --- signals, for real under mpirun -------------------------------------------
