@@ -492,7 +492,7 @@ def flowmap(contact, seed, outlets, size=(128, 128), M=30):
         ax = axes[0, col]
         im = ax.imshow(vy, origin="lower", cmap="viridis")
         fig.colorbar(im, ax=ax, shrink=0.8, label="mean v_y (m/s)")
-        ax.set_title(f"contact = {contact!r}, D = {D} cells, seed {seed}")
+        ax.set_title(f"contact = {contact!r}, D = {D} cells, seed {seed}", fontsize=9)
         ax.set_xlabel("x (cells)")
         ax.set_ylabel("y (cells)")
         ax = axes[1, col]
