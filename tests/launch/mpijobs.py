@@ -10,7 +10,7 @@ import pytest
 from scaling._common import REPO, job_command, mpi_env, run_job
 
 __all__ = ["REPO", "mpi_env", "mpirun", "hgd", "write_scene", "read_run", "run_on_grids", "run_scenes_on_grids",
-           "GRIDS"]
+           "GRIDS", "run_commands_in_one_job", "one_error"]
 
 # The rank counts and process grids a rank-invariance test compares: one
 # rank, splits along one axis (2 and 3 ranks: an odd split), and a 2 x 2 grid.
@@ -98,3 +98,62 @@ def run_scenes_on_grids(scenes, folder, runs=GRIDS, read=read_run, seconds_per_r
         for name in names:
             results[name][(ranks, grid)] = read(outs[name])
     return results
+
+
+# One job's ranks run each command line of a JSON file with hgd_mpi.cli.main,
+# one after the other, each with its own stdout and stderr, and write
+# {name: [status, stdout, stderr]} to OUT.RANK.
+RUN_COMMANDS = """
+import contextlib, io, json, sys
+from mpi4py import MPI
+from hgd_mpi.cli import main
+with open(sys.argv[1]) as f:
+    commands = json.load(f)
+results = {}
+for name, argv in commands.items():
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        status = main(argv)
+    results[name] = [status, out.getvalue(), err.getvalue()]
+with open(f"{sys.argv[2]}.{MPI.COMM_WORLD.Get_rank()}", "w") as f:
+    json.dump(results, f)
+"""
+
+
+def run_commands_in_one_job(ranks, commands, folder, seconds_per_command=30):
+    """Several `hgd-mpi` command lines ({name: [arguments after hgd-mpi]})
+    run by hgd_mpi.cli.main one after the other in ONE mpirun job, so that
+    the interpreter, MPI and the kernels start once for all of them (a job
+    of its own costs about 2 s each).  Meant for commands that end with a
+    status (bad input: 2): one that raises aborts the job and fails the
+    test.  Returns {name: CompletedProcess-like with returncode and every
+    rank's stdout and stderr joined}, so the checks of one job's output
+    apply unchanged; a command that hangs fails the test as hung."""
+    import json
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    listing = folder / "commands.json"
+    listing.write_text(json.dumps({name: [str(a) for a in argv] for name, argv in commands.items()}))
+    script = write_scene(folder / "run_commands.py", RUN_COMMANDS)
+    result = folder / "results"
+    r = mpirun(ranks, [sys.executable, script, listing, result], timeout=60 + seconds_per_command * len(commands))
+    assert r.returncode == 0, r.stderr[-3000:]
+    per_rank = [json.loads(Path(f"{result}.{rank}").read_text()) for rank in range(ranks)]
+    merged = {}
+    for name in commands:
+        statuses = {results[name][0] for results in per_rank}
+        assert len(statuses) == 1, f"{name}: the ranks returned {statuses}"
+        merged[name] = subprocess.CompletedProcess(
+            commands[name], statuses.pop(), "".join(results[name][1] for results in per_rank),
+            "".join(results[name][2] for results in per_rank))
+    return merged
+
+
+def one_error(r):
+    """The one `hgd-mpi: error:` line of a job (or command) that ended with
+    status 2 and no traceback; fails the test otherwise."""
+    errors = [line for line in r.stderr.splitlines() if line.startswith("hgd-mpi: error:")]
+    assert r.returncode == 2, (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
+    assert len(errors) == 1, r.stderr[-3000:]          # one message, from rank 0 only
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout
+    return errors[0]

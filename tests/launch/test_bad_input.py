@@ -1,9 +1,13 @@
 """Bad input under mpirun -n 2: one clear message from rank 0 naming the
 key and the valid range, exit status 2, and no rank left running (every
-job has a timeout; a hang fails the test)."""
+job has a timeout; a hang fails the test).  The bad scenes run one after
+the other in one job (mpijobs.run_commands_in_one_job: the command line's
+own code, hgd_mpi.cli.main, on every rank); the unwritable output folder
+is a job of its own, `hgd-mpi` as a user starts it."""
+import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, write_scene
+from .mpijobs import hgd, mpirun, one_error, run_commands_in_one_job, write_scene
 
 GOOD = """
 [domain]
@@ -14,16 +18,6 @@ steps = 5
 plots = false
 progress = false
 """
-
-
-def run_bad(tmp_path, text, *extra):
-    scene = write_scene(tmp_path / "bad.toml", text)
-    r = mpirun(2, hgd("run", scene, "--output", tmp_path / "out", *extra), timeout=120)
-    errors = [line for line in r.stderr.splitlines() if line.startswith("hgd-mpi: error:")]
-    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
-    assert len(errors) == 1, r.stderr          # one message, from rank 0 only
-    assert "Traceback" not in r.stderr
-    return errors[0]
 
 
 CASES = {
@@ -38,26 +32,22 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_bad_scene(case, tmp_path):
-    text, words = CASES[case]
-    message = run_bad(tmp_path, text)
-    for w in words:
+def test_bad_scene(case, bad_runs):
+    message = one_error(bad_runs[case])
+    for w in CASES[case][1]:
         assert w in message, message
 
 
-def test_grid_that_does_not_fit(tmp_path):
-    message = run_bad(tmp_path, GOOD, "--grid", "3x1")
-    assert "needs 3 ranks" in message
+def test_grid_that_does_not_fit(bad_runs):
+    assert "needs 3 ranks" in one_error(bad_runs["grid 3x1"])
 
 
 def test_unwritable_output_folder(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     scene = write_scene(tmp_path / "ok.toml", GOOD)
-    r = mpirun(2, hgd("run", scene, "--output", blocker / "out"), timeout=120)
-    errors = [line for line in r.stderr.splitlines() if line.startswith("hgd-mpi: error:")]
-    assert r.returncode == 2 and len(errors) == 1, r.stderr
-    assert "output" in errors[0] and "cannot be written" in errors[0]
+    message = one_error(mpirun(2, hgd("run", scene, "--output", blocker / "out"), timeout=120))
+    assert "output" in message and "cannot be written" in message
 
 
 # Masks and outlets ([[mask]], [[outlet]]): one clear error each.
@@ -92,11 +82,23 @@ MASK_CASES = {
 
 
 @pytest.mark.parametrize("case", list(MASK_CASES))
-def test_bad_mask_or_outlet(case, tmp_path):
-    import numpy as np
-    (tmp_path / "garbage.png").write_bytes(b"this is not a picture")
-    np.save(tmp_path / "small.npy", np.zeros((4, 10)))
-    text, words = MASK_CASES[case]
-    message = run_bad(tmp_path, text)
-    for w in words:
+def test_bad_mask_or_outlet(case, bad_runs):
+    message = one_error(bad_runs[case])
+    for w in MASK_CASES[case][1]:
         assert w in message, message
+
+
+@pytest.fixture(scope="module")
+def bad_runs(tmp_path_factory):
+    """Every bad scene of this file, each in a folder of its own (with the
+    mask files the image cases name), run in one job on 2 ranks."""
+    folder = tmp_path_factory.mktemp("bad_input")
+    commands = {}
+    for i, (case, (text, _)) in enumerate({**CASES, "grid 3x1": (GOOD, None), **MASK_CASES}.items()):
+        case_folder = folder / f"case{i}"
+        case_folder.mkdir()
+        (case_folder / "garbage.png").write_bytes(b"this is not a picture")
+        np.save(case_folder / "small.npy", np.zeros((4, 10)))
+        scene = write_scene(case_folder / "bad.toml", text)
+        commands[case] = ["run", scene, "--output", case_folder / "out"] + (["--grid", "3x1"] if case == "grid 3x1" else [])
+    return run_commands_in_one_job(2, commands, folder / "job")

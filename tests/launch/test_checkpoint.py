@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpi_env, mpirun, read_run, write_scene
+from .mpijobs import hgd, mpi_env, mpirun, one_error, read_run, run_commands_in_one_job, write_scene
 
 # Every mechanism and an outlet, so that every counter has to survive.
 SCENE = """
@@ -206,14 +206,6 @@ def test_a_checkpoint_broken_mid_write_is_skipped(reference, tmp_path):
     assert_same(read_run(out), ref)
 
 
-def bad_restart(tmp_path, scene, checkpoint):
-    r = mpirun(2, hgd("run", scene, "--output", tmp_path / "o", "--restart", checkpoint), timeout=120)
-    errors = [line for line in r.stderr.splitlines() if line.startswith("hgd-mpi: error:")]
-    assert r.returncode == 2 and len(errors) == 1, r.stderr[-3000:]
-    assert "Traceback" not in r.stderr
-    return errors[0]
-
-
 def test_bad_checkpoints_give_one_clear_message(reference, tmp_path):
     scene, _ = reference
     good_out = tmp_path / "good"
@@ -221,22 +213,30 @@ def test_bad_checkpoints_give_one_clear_message(reference, tmp_path):
     good = good_out / "checkpoints" / "checkpoint_0000000040.h5"
     truncated = tmp_path / "truncated.h5"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    assert "truncated or corrupt" in bad_restart(tmp_path, scene, truncated)
     garbage = tmp_path / "garbage.h5"
     garbage.write_bytes(os.urandom(4096))
-    assert "truncated or corrupt" in bad_restart(tmp_path, scene, garbage)
     foreign = tmp_path / "foreign.h5"
     with h5py.File(foreign, "w") as f:
         f["data"] = np.arange(10)
-    assert "not an hgd_mpi checkpoint" in bad_restart(tmp_path, scene, foreign)
     old = tmp_path / "old.h5"
     old.write_bytes(good.read_bytes())
     with h5py.File(old, "r+") as f:
         f.attrs["format_version"] = 99
-    assert "format version 99" in bad_restart(tmp_path, scene, old)
     other = write_scene(tmp_path / "other.toml", SCENE.replace("S = 0.002", "S = 0.003"))
-    assert "different scene: [segregation] differs" in bad_restart(tmp_path, other, good)
-    assert "no such checkpoint" in bad_restart(tmp_path, scene, tmp_path / "missing.h5")
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert "no usable checkpoint" in bad_restart(tmp_path, scene, empty)
+    expected = {  # checkpoint (and the scene restarted from it): words of the one message
+        "truncated": (truncated, scene, "truncated or corrupt"),
+        "garbage": (garbage, scene, "truncated or corrupt"),
+        "foreign": (foreign, scene, "not an hgd_mpi checkpoint"),
+        "old": (old, scene, "format version 99"),
+        "other scene": (good, other, "different scene: [segregation] differs"),
+        "missing": (tmp_path / "missing.h5", scene, "no such checkpoint"),
+        "empty folder": (empty, scene, "no usable checkpoint"),
+    }
+    # The restarts one after the other in one job on 2 ranks.
+    runs = run_commands_in_one_job(2, {name: ["run", restarted, "--output", tmp_path / f"o_{i}", "--restart", checkpoint]
+                                       for i, (name, (checkpoint, restarted, _)) in enumerate(expected.items())},
+                                   tmp_path / "job")
+    for name, (_, _, words) in expected.items():
+        assert words in one_error(runs[name]), name

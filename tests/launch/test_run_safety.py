@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpi_env, mpirun, write_scene
+from .mpijobs import hgd, mpi_env, mpirun, one_error, run_commands_in_one_job, write_scene
 
 SCENE = """
 [domain]
@@ -32,14 +32,6 @@ snapshot_every = 20
 plots = false
 progress = false
 """
-
-
-def one_error(r):
-    errors = [line for line in r.stderr.splitlines() if line.startswith("hgd-mpi: error:")]
-    assert r.returncode == 2, (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
-    assert len(errors) == 1, r.stderr[-3000:]
-    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout
-    return errors[0]
 
 
 def run2(*args, timeout=120):
@@ -202,9 +194,13 @@ def test_bad_checkpoint_contents_are_clear_errors(scene, tmp_path, good_checkpoi
     cases = {code: ["size code 65535", "outside this scene's codes"], negative: ["step = -5", "negative"],
              past_the_end: ["step 600", "[run] steps = 60"], shape: ["its lattice is 12 x 8", "10 cells"],
              counter: ["outflow = -1", "negative"]}
+    # The restarts one after the other in one job on 2 ranks.
+    runs = run_commands_in_one_job(
+        2, {edit.__name__: ["run", scene, "--output", tmp_path / "o", "--restart",
+                            edited(good_checkpoint, tmp_path / f"{edit.__name__}.h5", edit)] for edit in cases},
+        tmp_path / "job")
     for edit, words in cases.items():
-        bad = edited(good_checkpoint, tmp_path / f"{edit.__name__}.h5", edit)
-        message = one_error(run2(scene, "--output", tmp_path / "o", "--restart", bad))
+        message = one_error(runs[edit.__name__])
         for w in words:
             assert w in message, (edit.__name__, message)
 
@@ -293,11 +289,14 @@ def test_set_overrides_any_key_through_the_schema(scene, tmp_path):
     with h5py.File(out / "snapshots.h5", "r") as f:
         assert list(f["step"][:]) == [0, 15, 30]
         assert "nu_cs = 0.6" in f.attrs["scene"]
-    for setting, words in (("physics.nope=1", ["unknown key 'nope'", "valid keys"]),
-                           ("nosuch.key=1", ["unknown section [nosuch]"]),
-                           ("run.steps=abc", ["steps", "expected an integer"]),
-                           ("steps=5", ["--set", "section.key=value"])):
-        message = one_error(run2(scene, "--output", tmp_path / "x", "--set", setting))
+    bad = {"physics.nope=1": ["unknown key 'nope'", "valid keys"],
+           "nosuch.key=1": ["unknown section [nosuch]"],
+           "run.steps=abc": ["steps", "expected an integer"],
+           "steps=5": ["--set", "section.key=value"]}
+    runs = run_commands_in_one_job(2, {setting: ["run", scene, "--output", tmp_path / "x", "--set", setting]
+                                       for setting in bad}, tmp_path / "job")
+    for setting, words in bad.items():
+        message = one_error(runs[setting])
         for w in words:
             assert w in message, (setting, message)
     r = subprocess.run(hgd("check", scene, "--set", "physics.nu_cs=7"), capture_output=True, text=True,
