@@ -7,8 +7,8 @@ restart on another grid; the angle of the collapse_3d heap."""
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, read_run, run_scenes_on_grids, write_scene
-from .test_bad_input import GOOD, run_bad
+from .mpijobs import hgd, mpirun, one_error, read_run, run_commands_in_one_job, run_scenes_on_grids, write_scene
+from .test_bad_input import GOOD
 
 COMMON = """
 [run]
@@ -122,13 +122,14 @@ def test_3d_byte_identical_on_any_rank_count_and_grid(name, grid_runs):
             assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"
 
 
-def test_3d_grid_on_a_2d_scene(tmp_path):
-    message = run_bad(tmp_path, GOOD, "--grid", "2x1x1")
+def test_a_3d_grid_or_a_3d_key_on_a_2d_scene_is_one_clear_error(tmp_path):
+    grid_scene = write_scene(tmp_path / "grid.toml", GOOD)
+    key_scene = write_scene(tmp_path / "key.toml", GOOD.replace("M = 10", "M = 10\nboundary_z = \"periodic\""))
+    runs = run_commands_in_one_job(2, {"grid": ["run", grid_scene, "--output", tmp_path / "o1", "--grid", "2x1x1"],
+                                       "key": ["run", key_scene, "--output", tmp_path / "o2"]}, tmp_path / "job")
+    message = one_error(runs["grid"])
     assert "grid = [2, 1, 1]" in message and "expected 2 number(s)" in message, message
-
-
-def test_3d_key_in_a_2d_scene(tmp_path):
-    message = run_bad(tmp_path, GOOD.replace("M = 10", "M = 10\nboundary_z = \"periodic\""))
+    message = one_error(runs["key"])
     assert "boundary_z" in message and "no z axis" in message, message
 
 
