@@ -160,12 +160,11 @@ class Simulation:
     def _split_pairs(self, sub, mech, layouts):
         """{parity: (inner pairs, edge pairs)} of a pair sub-step whose
         mechanism says its pairs read their own two columns only and its
-        apply sends no message (an optional method,
-        pairs_read_only_their_columns(substep)); the edge pairs have a
-        column in the halo.  The pairs of one parity are disjoint, so
-        running the inner ones first changes no bit (not so for BOTH)."""
-        reads_own = getattr(mech, "pairs_read_only_their_columns", None)
-        if sub.axis is None or sub.parity == mechanisms.BOTH or reads_own is None or not reads_own(sub):
+        apply sends no message (Mechanism.pairs_read_only_their_columns);
+        the edge pairs have a column in the halo.  The pairs of one parity
+        are disjoint, so running the inner ones first changes no bit (not
+        so for BOTH)."""
+        if sub.axis is None or sub.parity == mechanisms.BOTH or not mech.pairs_read_only_their_columns(sub):
             return {}
         h, n = self.decomp.halo[sub.axis], self.decomp.local_shape[sub.axis]
         split = {}

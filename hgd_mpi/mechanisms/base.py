@@ -132,6 +132,13 @@ class Mechanism:
         removals), the second for run-until-rest."""
         raise NotImplementedError
 
+    def pairs_read_only_their_columns(self, substep):
+        """Whether each pair of this pair sub-step reads and writes its own
+        two columns only and apply sends no message: Simulation.step may
+        then run the pairs away from the block's edge while the halo
+        travels.  False unless a mechanism knows better."""
+        return False
+
     def snapshot_layout(self):
         """{name: (shape of one snapshot, dtype)}: its datasets in
         snapshot_group, one entry per snapshot."""

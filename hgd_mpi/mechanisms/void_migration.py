@@ -602,8 +602,7 @@ class VoidMigration(Mechanism):
     def pairs_read_only_their_columns(self, substep):
         """A sideways sub-step whose gate window comes without a message (no
         neighbour along y, no slope read across the pair): its pairs read
-        and write their own two columns only, so Simulation.step may run
-        those away from the block's edge while the halo travels."""
+        and write their own two columns only."""
         _, lo_rank, hi_rank = self._wide_layout
         return substep.axis in (Z_AXIS, X_AXIS) and lo_rank is None and hi_rank is None and not self.cross_axes
 
