@@ -36,6 +36,20 @@ def _slab(array, axis, index):
     return tuple(sl)
 
 
+def _sides(decomp, axis, low, high):
+    """(owned slab index sent, halo slab index received, neighbour, whether
+    it is the low side) of each side asked for that has a neighbour."""
+    h = decomp.halo[axis]
+    n = decomp.local_shape[axis]
+    lo_rank, hi_rank = decomp.neighbours[axis]
+    sides = []
+    if h and low and lo_rank != MPI.PROC_NULL:
+        sides.append((h, 0, lo_rank, True))
+    if h and high and hi_rank != MPI.PROC_NULL:
+        sides.append((h + n - 1, h + n, hi_rank, False))
+    return sides
+
+
 class HaloPlan:
     """The messages of one halo refresh of arrays shaped like `template`
     along `axis`, on the sides asked for (low, high) that have a neighbour.
@@ -44,9 +58,6 @@ class HaloPlan:
     along axis).  One refresh at a time per plan: start, then finish."""
 
     def __init__(self, decomp, template, axis, low, high):
-        h = decomp.halo[axis]
-        n = decomp.local_shape[axis]
-        lo_rank, hi_rank = decomp.neighbours[axis]
         comm = decomp.comm
         slab_shape = template[_slab(template, axis, 0)].shape
         self.decomp = decomp
@@ -54,19 +65,16 @@ class HaloPlan:
         # (owned slab index sent, halo slab index received, send buffer, receive buffer)
         self.sides = []
         self.requests = []
-        if h and low and lo_rank != MPI.PROC_NULL:
-            self._add_side(comm, slab_shape, template.dtype, h, 0, lo_rank, _TAG_UP, _TAG_DOWN)
-        if h and high and hi_rank != MPI.PROC_NULL:
-            self._add_side(comm, slab_shape, template.dtype, h + n - 1, h + n, hi_rank, _TAG_DOWN, _TAG_UP)
+        for send_index, recv_index, peer, low_side in _sides(decomp, axis, low, high):
+            # What travels up arrives on the low side.
+            recv_tag, send_tag = (_TAG_UP, _TAG_DOWN) if low_side else (_TAG_DOWN, _TAG_UP)
+            send = np.empty(slab_shape, dtype=template.dtype)
+            recv = np.empty(slab_shape, dtype=template.dtype)
+            self.requests.append(comm.Recv_init(recv, source=peer, tag=recv_tag))
+            self.requests.append(comm.Send_init(send, dest=peer, tag=send_tag))
+            self.sides.append((send_index, recv_index, send, recv))
         self.received = [side[1] for side in self.sides]
         self.in_flight = False
-
-    def _add_side(self, comm, slab_shape, dtype, send_index, recv_index, peer, recv_tag, send_tag):
-        send = np.empty(slab_shape, dtype=dtype)
-        recv = np.empty(slab_shape, dtype=dtype)
-        self.requests.append(comm.Recv_init(recv, source=peer, tag=recv_tag))
-        self.requests.append(comm.Send_init(send, dest=peer, tag=send_tag))
-        self.sides.append((send_index, recv_index, send, recv))
 
     def start(self, array):
         """Copy the owned boundary slabs of `array` into the send buffers and
@@ -123,19 +131,12 @@ class LatticeHaloPlan:
     (cached on the decomposition by the arrays' ids, which stay theirs)."""
 
     def __init__(self, decomp, arrays, axis, low, high, direct):
-        h = decomp.halo[axis]
-        n = decomp.local_shape[axis]
-        lo_rank, hi_rank = decomp.neighbours[axis]
         comm = decomp.comm
         self.decomp, self.axis, self.arrays = decomp, axis, tuple(arrays)
         self.recvs, self.sends, self.types, self.received = [], [], [], []
         self.packs, self.unpacks = [], []           # (array, slab, buffer)
-        sides = []
-        if h and low and lo_rank != MPI.PROC_NULL:
-            sides.append((h, 0, lo_rank, 0, 1))
-        if h and high and hi_rank != MPI.PROC_NULL:
-            sides.append((h + n - 1, h + n, hi_rank, 1, 0))
-        for send_index, recv_index, peer, recv_up, send_up in sides:
+        for send_index, recv_index, peer, low_side in _sides(decomp, axis, low, high):
+            recv_up, send_up = (0, 1) if low_side else (1, 0)     # tag offsets: 0 travels up, 1 down
             for i, array in enumerate(self.arrays):
                 tag = _TAG_LATTICE + 2 * i
                 send = np.empty(array[_slab(array, axis, send_index)].shape, dtype=array.dtype)
