@@ -32,8 +32,8 @@ import math
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER, philox4x32, uniform01
-from .void_migration import _MASK32, _candidates, _global_linear, _move, _new_scratch
+from ..rng import philox4x32, uniform01
+from .void_migration import _MASK32, _candidates, _global_linear, _move, _new_scratch, substep_words
 
 
 @numba.njit(cache=True)
@@ -53,8 +53,8 @@ def carry_substep(block, axis, pairs, draw, params, faces, w):
     has_wall = wall.size > 0
     count_faces = faces.shape[0] > 0
     M = cells.shape[3]
-    line_c3 = np.uint64((STREAM_MOVE << 24) | line_id)
-    order_c3 = np.uint64((STREAM_ORDER << 24) | substep)
+    line_c3, _ = substep_words(line_id)     # the lines' uniforms on the move stream of line_id
+    _, order_c3 = substep_words(substep)
     scratch = _new_scratch(M)
     every_layer = np.ones(4 * ((M + 3) // 4), dtype=np.uint8)
     accepted = scratch.accepted

@@ -125,7 +125,7 @@ class Rotation(Mechanism):
 
     @classmethod
     def reported_rates(cls, scene):
-        return {"max P_carry": (cls._largest_speed(scene) / scene.data["domain"]["cell_size"], DRIFT)}
+        return {group: (rate, kind) for group, rate, kind, _ in cls.rates(scene)}
 
     @classmethod
     def _largest_speed(cls, scene):
