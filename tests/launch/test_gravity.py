@@ -5,7 +5,7 @@ restart on another rank count in two jobs a scene; bad input gives one clear err
 status 2."""
 import numpy as np
 
-from .mpijobs import GRIDS, hgd, mpirun, read_run, write_scene
+from .mpijobs import GRIDS, hgd, mpirun, read_run, run_commands_in_one_job, write_scene
 
 # A flowing chute (theta above phi: a level surface is not at rest) with a
 # bidisperse bed below nu_cs in part, so free bulk pairs, gated surface
@@ -141,25 +141,10 @@ progress = false
 LAB_DRUM = (DRUM.replace("gravity_angle = 80.0\ngravity_rotation = 2.0\n", "")
             .replace("[run]", "[rotation]\nrate = 2.0\n[run]").replace("seed = 5", "seed = 7"))
 
-# One job's ranks run each scene of argv (scene, output folder, then the
-# rest of the `hgd-mpi run` arguments, the same for every scene) and
-# exit with the first status that is not `expected`.
-RUN_BOTH = """
-import sys
-from hgd_mpi.cli import main
-expected, n = int(sys.argv[1]), int(sys.argv[2])
-for scene, out in zip(sys.argv[3:3 + 2 * n:2], sys.argv[4:4 + 2 * n:2]):
-    extra = [a.replace("{out}", out) for a in sys.argv[3 + 2 * n:]]
-    code = main(["run", scene, "--output", out] + extra)
-    if code != expected:
-        sys.exit(f"hgd-mpi run {scene} exited with status {code}, not {expected}")
-"""
-
 
 def assert_rank_invariant_together(tmp_path, texts, restart_ranks):
     """assert_rank_invariant for several scenes in one job pair (the jobs
     start and load the kernels once for all of them)."""
-    import sys
     import tomllib
     from hgd_mpi import Simulation
     from mpi4py import MPI
@@ -174,19 +159,24 @@ def assert_rank_invariant_together(tmp_path, texts, restart_ranks):
             snapshots.append(sim.gather().copy())
         assert not np.array_equal(snapshots[0], snapshots[-1])
         expected.append((every, steps, snapshots))
-    script = write_scene(tmp_path / "run_both.py", RUN_BOTH)
-    pairs = [a for i, text in enumerate(texts)
-             for a in (write_scene(tmp_path / f"scene{i}.toml", text), tmp_path / f"restart{i}")]
-    n = str(len(texts))
+    # Each of the two jobs runs every scene, one after the other (the kernels load once).
+    names = [f"scene{i}" for i in range(len(texts))]
+    scenes = {name: write_scene(tmp_path / f"{name}.toml", text) for name, text in zip(names, texts)}
+    outs = {name: tmp_path / f"restart_{name}" for name in names}
     assert GRIDS[3] == (4, "2x2")
-    r = mpirun(4, [sys.executable, script, "3", n, *pairs, "--grid", "2x2", "--stop-after", "100"])
-    assert r.returncode == 0, r.stderr[-3000:]
-    for i, (every, _, _) in enumerate(expected):
-        assert read_run(tmp_path / f"restart{i}")["lattice"].shape[0] == 100 // every + 1
-    r = mpirun(restart_ranks, [sys.executable, script, "0", n, *pairs, "--restart", "{out}/checkpoints"])
-    assert r.returncode == 0, r.stderr[-3000:]
-    for i, (every, steps, snapshots) in enumerate(expected):
-        run = read_run(tmp_path / f"restart{i}")
+    stopped = run_commands_in_one_job(4, {name: ["run", scenes[name], "--output", outs[name], "--grid", "2x2",
+                                                 "--stop-after", "100"] for name in names},
+                                      tmp_path / "stop", seconds_per_command=60)
+    for name, (every, _, _) in zip(names, expected):
+        assert stopped[name].returncode == 3, stopped[name].stderr[-3000:]
+        assert read_run(outs[name])["lattice"].shape[0] == 100 // every + 1
+    restarted = run_commands_in_one_job(restart_ranks, {name: ["run", scenes[name], "--output", outs[name],
+                                                               "--restart", outs[name] / "checkpoints"]
+                                                        for name in names},
+                                        tmp_path / "restart", seconds_per_command=60)
+    for name, (every, steps, snapshots) in zip(names, expected):
+        assert restarted[name].returncode == 0, restarted[name].stderr[-3000:]
+        run = read_run(outs[name])
         assert list(run["step"]) == list(range(0, steps + 1, every))
         assert all(a.tobytes() == b.tobytes() for a, b in zip(run["lattice"], snapshots, strict=True))
     return [snapshots for *_, snapshots in expected]
