@@ -214,9 +214,10 @@ def test_beverloo_exponent_with_the_free_fall_arch(silos):
 
 
 def test_the_rate_does_not_depend_on_the_fill_height(silos):
-    """W at D = 8 in a silo 40 cells high against 24 (the default max_speed
-    grows with H, 2.2 to 2.8 m/s): within 4 %, three times the scatter of
-    the ratio over seeds.  Measured: 0.999, 1.004, 0.986, 1.018 (seeds 1-4,
+    """W at D = 8 in a silo 40 cells high (seed 1) against the mean of
+    seeds 1 and 2 at 24 (the default max_speed grows with H, 2.2 to 2.8
+    m/s): within 4 %, three times the scatter of the ratio over seeds.
+    Measured when choosing the band: 0.999, 1.004, 0.986, 1.018 (seeds 1-4,
     each against its own seed at 24; scatter 0.013); the column rule, whose
     W follows the cap, gives 1.063 (seed 1)."""
     low = np.mean([rows[1][0] for rows in silos["low"].values()])
