@@ -120,7 +120,7 @@ CORE_SCHEMA = {
                       choices=("none", "mixing", "segregation", "comminution", "profiles", "hopper", "janssen",
                                "silo", "silo_filling", "silo_3d", "chute", "drum", "mill")),
         # Work-balanced ranks (hgd_mpi/decomposition/balance.py, docs/parallel.md).
-        "balance": Key("choice", "off", "", "block boundaries: equal blocks, chosen once from the initial "
+        "balance": Key("choice", "dynamic", "", "block boundaries: equal blocks, chosen once from the initial "
                        "lattice's estimated work, or also re-chosen while running (every balance_every steps, "
                        "when the measured imbalance exceeds balance_threshold)", choices=("off", "static", "dynamic")),
         "balance_threshold": Key("float", 1.1, "", "balance = \"dynamic\": move blocks when the largest "

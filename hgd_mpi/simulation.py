@@ -89,7 +89,10 @@ class Simulation:
         self._readable = ({name for cls in sc.mechanisms for name in cls.reads + cls.provides}
                           | set(field_reads(sc)))
         self.halo_seconds = 0.0         # wall time in halo exchanges (for scaling studies)
-        self.overlap_halo = True        # run the pairs that read no halo while it travels (same bits)
+        # Run the pairs that read no halo while it travels (same bits).  Off:
+        # two ranks measured no faster with it, and a split sub-step pays a
+        # second kernel call (docs/performance.md, "The default job on two ranks").
+        self.overlap_halo = False
         self.busy_seconds = 0.0         # wall time in sub-steps' apply (the measured work of [run] balance)
         self.balance_seconds = 0.0      # wall time choosing cuts and moving blocks
         # [output] fields: the per-face move counts the kernels add to (fields.py);
