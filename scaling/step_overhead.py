@@ -42,7 +42,7 @@ def _inside_kernels(sim, steps):
     """(CPU s per step inside the void-migration kernel calls, in all)."""
     from hgd_mpi.mechanisms import void_migration as vm
     inside = [0.0]
-    originals = {name: getattr(vm, name) for name in ("vertical_substep", "lateral_substep", "drift_scales")}
+    originals = {name: getattr(vm, name) for name in ("vertical_substep", "lateral_substep", "stamp_rows")}
 
     def timed(kernel):
         def call(*args):

@@ -237,21 +237,56 @@ def _vertical_pair(cells, z, low, up, x, acting, n_low, n_up, M, gid, key0, key1
     return moves, x_max / _TWO32
 
 
+# vertical_substep's drift argument, (scale, stamps, inv_size, adv, exponent):
+# scale[z, y, x] * s**-exponent is the drift of a grain of size s into the
+# cell below (z, y, x), in cells per step.  With stamps (int64, the padded
+# block) each scale is computed from its cell's harmonic mean size the first
+# time a pair of the step reads it (_start_of_step_scale), and stamped with
+# the step; without (an empty array) the scales are fixed (one grain size).
+NO_STAMPS = np.zeros((0, 0, 0), dtype=np.int64)
+
+
+def fixed_drift(scale):
+    """The drift argument for scales set from outside (one grain size)."""
+    return (scale, NO_STAMPS, np.zeros(1), np.zeros(1), 0.0)
+
+
+@numba.njit(inline="always", cache=True)
+def _cell_scale(cells, counts, z, y, x, M, inv_size, adv_scale, exponent):
+    """adv_scale * s_h**exponent, s_h the harmonic mean grain size of the
+    cell (0 for an empty one)."""
+    n = counts[z, y, x]
+    return adv_scale * (n / column_sum(cells[z, y, x], M, inv_size)) ** exponent if n else 0.0
+
+
+@numba.njit(inline="always", cache=True)
+def _start_of_step_scale(cells, counts, z, y, x, M, drift, step):
+    """Make drift's scale of cell (z, y, x) that of the start of the step.
+    Called for both cells of a pair before it can move anything, so a cell
+    not yet stamped in this step still holds what it held at the start:
+    both vertical sub-steps read start-of-step scales, and a pair's rate
+    does not depend on the order in which the pairs were visited (a cell
+    is the lower cell of one pair and the upper of another)."""
+    scale, stamps, inv_size, adv, exponent = drift
+    if stamps.size > 0 and stamps[z, y, x] != step:
+        scale[z, y, x] = _cell_scale(cells, counts, z, y, x, M, inv_size, adv[0], exponent)
+        stamps[z, y, x] = step
+
+
 @numba.njit(cache=True)
-def drift_scales(cells, counts, inv_size, adv_scale, exponent, out):
-    """out[z, y, x] = adv_scale * s_h**exponent, s_h the harmonic mean grain
-    size of the column (0 for an empty one), for every column of the padded
-    block: the drift of a grain of size s below it is out * s**-exponent
-    cells per step.  Both vertical sub-steps of a step use these start-of-
-    step values, so that a pair's rate does not depend on the order in which
-    pairs were visited (with a periodic y axis the wrap pair shares a column
-    with the first pair)."""
+def stamp_rows(cells, counts, drift, rows, step):
+    """The start-of-step scales of the padded rows `rows` (the halo rows
+    along y, all x and z), before any exchange of the step can change them:
+    a pair straddling a cut along y reads its neighbour's cell, which the
+    next refresh overwrites with what that cell holds after the first
+    vertical sub-step."""
     M = cells.shape[3]
+    scale, stamps, inv_size, adv, exponent = drift
     for z in range(cells.shape[0]):
-        for y in range(cells.shape[1]):
+        for y in rows:
             for x in range(cells.shape[2]):
-                n = counts[z, y, x]
-                out[z, y, x] = adv_scale * (n / column_sum(cells[z, y, x], M, inv_size)) ** exponent if n else 0.0
+                scale[z, y, x] = _cell_scale(cells, counts, z, y, x, M, inv_size, adv[0], exponent)
+                stamps[z, y, x] = step
 
 
 @numba.njit(cache=True)
@@ -299,10 +334,11 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
     (cells, counts, owned, offset, gshape) (see kernels/); pairs = (pair_lo,
     pair_gid): local y indices of the lower cells and their global y
     indices, both parities; draw = (key0, key1, step, substep); params =
-    (cap, pow_neg_e, drift_scale, second, wall, deficit, caps, down): cap = ceil(nu_cs*M), a column
+    (cap, pow_neg_e, drift, second, wall, deficit, caps, down): cap = ceil(nu_cs*M), a column
     holding cap grains or more receives none; the rate of a grain of code
-    c is r = drift_scale[column above] * pow_neg_e[c] = (u dt/dy) (s_h/s)^e
-    cells per step (drift_scales, start of the step), and the move probability
+    c is r = scale[column above] * pow_neg_e[c] = (u dt/dy) (s_h/s)^e
+    cells per step, s_h the column's harmonic mean size at the start of the
+    step (drift = (scale, stamps, ...), see NO_STAMPS), and the move probability
     P = sqrt(1 + 2 r) - 1 delivers it exactly (hgd_mpi/rates.py); second:
     the step's second vertical sub-step; wall: uint8 of the padded block,
     1 for a masked cell (a pair with one takes no part), empty without
@@ -325,7 +361,9 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
     cells, counts, owned, offset, gshape = block
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
-    cap, pow_neg_e, drift_scale, second, wall, deficit, caps, down = params
+    cap, pow_neg_e, drift, second, wall, deficit, caps, down = params
+    drift_scale = drift[0]
+    stamp = np.int64(step)
     speed, step_per_cell, contact = flight
     has_wall = wall.size > 0            # masks ([[mask]]): wall[z, y, x] = 1 for a masked cell
     per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
@@ -362,6 +400,9 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
                     continue
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
+                # Both cells keep their start-of-step scales before this pair moves anything.
+                _start_of_step_scale(cells, counts, lz, up, lx, M, drift, stamp)
+                _start_of_step_scale(cells, counts, lz, low, lx, M, drift, stamp)
                 p_flight = 0.0
                 if has_speed:       # the donor's speed carries its grains
                     p_flight = flight_probability(np.float64(speed[lz, up, lx]) * step_per_cell, n_low, M)

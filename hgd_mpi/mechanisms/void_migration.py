@@ -37,7 +37,7 @@ from .. import gravity
 from .. import sizes as size_codes
 from ..decomposition import exchange_axis
 from ..decomposition.halo import count_exchange
-from ..kernels.void_migration import NO_FLIGHT, drift_scales, lateral_substep, vertical_substep
+from ..kernels.void_migration import NO_FLIGHT, fixed_drift, lateral_substep, stamp_rows, vertical_substep
 from ..masks import padded_wall
 from ..rates import DIFFUSION, DRIFT
 from ..rng import STREAM_MOVE
@@ -363,6 +363,16 @@ class VoidMigration(Mechanism):
             sc.s_min == sc.s_max and not any(m.makes_smaller_grains for m in sc.mechanisms))
         if self.one_size:
             self.drift_scale[...] = self.adv_scale * float(size[size_codes.encode(sc.s_max)]) ** e
+            self.drift = fixed_drift(self.drift_scale)
+        else:
+            # Each cell's scale from its harmonic mean size, computed when a
+            # pair first reads it in a step (most cells of a bed at rest are
+            # never read); the rows of the y halo at the first sub-step.
+            self._adv = np.zeros(1)             # adv_scale of the step (a rotating drum turns it)
+            self._stamps = np.full(sim.counts.shape, -1, dtype=np.int64)
+            self.drift = (self.drift_scale, self._stamps, sim.inv_size_of_code, self._adv, self.exponent)
+            h, n = sim.decomp.halo[Y_AXIS], sim.decomp.local_shape[Y_AXIS]
+            self._halo_rows = np.array([0, h + n] if h else [], dtype=np.int64)
         # Masks (hgd_mpi/masks.py): the masked cells of the padded block and
         # of wide's rows (empty arrays without [[mask]]: the kernels skip the tests).
         walls = (np.zeros((0, 0, 0), dtype=np.uint8),) * 2
@@ -379,8 +389,8 @@ class VoidMigration(Mechanism):
             self.law = CriticalStateCaps(phy["nu_cs"], phy["nu_cs_lambda"], phy["nu_cs_xi"], sc.M)
             self.cell_caps = np.full(sim.counts.shape, self.cap, dtype=np.int64)
             self._caps_of = None            # the stress field the caps were computed from
-        self._first = (self.cap, self.pow_neg_e, self.drift_scale, False, walls[0], deficit, self.cell_caps, False)
-        self._second = (self.cap, self.pow_neg_e, self.drift_scale, True, walls[0], deficit, self.cell_caps, False)
+        self._first = (self.cap, self.pow_neg_e, self.drift, False, walls[0], deficit, self.cell_caps, False)
+        self._second = (self.cap, self.pow_neg_e, self.drift, True, walls[0], deficit, self.cell_caps, False)
         self._lateral = (self.cap, self.thresholds, self.lat_threshold,
                          (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS]), self._cross_slope()), walls,
                          self._bulk_rule(), self.cell_caps, False)
@@ -532,6 +542,12 @@ class VoidMigration(Mechanism):
             wide[:, rows] = buf
             sim.counts[:, halo_row] = buf[:, next_row]
 
+    def lattice_replaced(self):
+        """New cells from outside (a restart may go back to a step already
+        run): no drift scale is kept from before."""
+        if not self.one_size:
+            self._stamps[...] = -1
+
     def refresh_caps(self):
         """Under nu_cs_law = "critical_state": the cap of each owned cell from
         the mean pressure of the stress field, whenever the stress
@@ -615,9 +631,8 @@ class VoidMigration(Mechanism):
                 if self.law is not None:
                     self.refresh_caps()
                 if not self.one_size:
-                    cells, counts = self.sim.block[:2]
-                    drift_scales(cells, counts, self.sim.inv_size_of_code, self.adv_scale, self.exponent,
-                                 self.drift_scale)
+                    self._adv[0] = self.adv_scale
+                    stamp_rows(self.sim.cells, self.sim.counts, self.drift, self._halo_rows, np.int64(step))
                 return vertical_substep(self.sim.block, pairs, draw, self._first, self.sim.face_counts[Y_AXIS],
                                         self.flight)
             return vertical_substep(self.sim.block, pairs, draw, self._second, self.sim.face_counts[Y_AXIS],
@@ -629,7 +644,7 @@ class VoidMigration(Mechanism):
             # the neighbour's wide, which carry its rows beyond y and its
             # halo just refreshed along this axis (the edges and corners).
             # Into wide, not the counts: a halo cell's count stays that of
-            # its cells, which drift_scales reads.
+            # its cells, which the drift scales read.
             exchange_axis(self.wide, self.sim.decomp, X_AXIS if substep.axis == Z_AXIS else Z_AXIS)
         return 0.0, lateral_substep(self.sim.block, substep.axis, pairs, draw,
                                     self._lateral_x if substep.axis == X_AXIS else self._lateral,

@@ -139,7 +139,7 @@ def _one_pair(grains_row, down, speed):
     rate (drift 0): only the flight of the grains' speed `speed` (cells per
     step, as v dt / dy with dt / dy = 1) can move them.  Returns the
     grains per row (1, 2) after the two sub-steps."""
-    from hgd_mpi.kernels.void_migration import vertical_substep
+    from hgd_mpi.kernels.void_migration import fixed_drift, vertical_substep
     M = 16
     cells = np.zeros((1, 4, 1, M), dtype=np.uint16)
     cells[0, grains_row, 0, :] = 1
@@ -153,7 +153,7 @@ def _one_pair(grains_row, down, speed):
     velocity[0, grains_row, 0] = speed
     flight = (velocity, 1.0, np.int64(M // 2))
     for substep, second in ((0, False), (1, True)):
-        params = (np.int64(M), np.zeros(2), np.zeros(counts.shape), second, none3, False, no_caps, down)
+        params = (np.int64(M), np.zeros(2), fixed_drift(np.zeros(counts.shape)), second, none3, False, no_caps, down)
         vertical_substep(block, pairs, (7, 9, 1, substep), params,
                          np.zeros((0, 0, 0, 2), dtype=np.int64), flight)
     return int(counts[0, 1, 0]), int(counts[0, 2, 0])
