@@ -134,19 +134,21 @@ class LatticeHaloPlan:
         comm = decomp.comm
         self.decomp, self.axis, self.arrays = decomp, axis, tuple(arrays)
         self.recvs, self.sends, self.types, self.received = [], [], [], []
-        self.packs, self.unpacks = [], []           # (array, slab, buffer)
+        # (view of the slab in its array, buffer): views made once, as the
+        # plan holds the arrays (slicing anew costs more than the copy).
+        self.packs, self.unpacks = [], []
         for send_index, recv_index, peer, low_side in _sides(decomp, axis, low, high):
             recv_up, send_up = (0, 1) if low_side else (1, 0)     # tag offsets: 0 travels up, 1 down
             for i, array in enumerate(self.arrays):
                 tag = _TAG_LATTICE + 2 * i
                 send = np.empty(array[_slab(array, axis, send_index)].shape, dtype=array.dtype)
-                self.packs.append((array, _slab(array, axis, send_index), send))
+                self.packs.append((array[_slab(array, axis, send_index)], send))
                 self.sends.append(comm.Send_init(send, dest=peer, tag=tag + send_up))
                 if direct[i]:
                     target = [array, 1, self._slab_type(array, recv_index)]
                 else:
                     target = np.empty_like(send)
-                    self.unpacks.append((array, _slab(array, axis, recv_index), target))
+                    self.unpacks.append((array[_slab(array, axis, recv_index)], target))
                 self.recvs.append(comm.Recv_init(target, source=peer, tag=tag + recv_up))
             self.received.append(recv_index)
         self.requests = self.recvs + self.sends
@@ -169,8 +171,8 @@ class LatticeHaloPlan:
         if self.in_flight:
             raise RuntimeError("a halo plan was started twice without finish()")
         self.complete_sends()
-        for array, slab, send in self.packs:
-            np.copyto(send, array[slab])
+        for slab, send in self.packs:
+            np.copyto(send, slab)
         MPI.Prequest.Startall(self.requests)
         self.sending = self.in_flight = True
 
@@ -179,8 +181,8 @@ class LatticeHaloPlan:
         MPI.Request.Waitall(self.recvs)
         self.in_flight = False
         count_exchange(self.decomp, time.perf_counter() - t0)
-        for array, slab, recv in self.unpacks:
-            array[slab] = recv
+        for slab, recv in self.unpacks:
+            np.copyto(slab, recv)
         return self.received
 
     def complete_sends(self):
