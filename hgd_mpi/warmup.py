@@ -1,35 +1,103 @@
-"""Compile every kernel once (Numba caches the machine code on disk), so
-that the ranks of a parallel job load it instead of compiling it at the
-same time and racing on the cache."""
+"""Compile every kernel version a run can need once (Numba caches the
+machine code on disk), so that the ranks of a parallel job load it instead
+of compiling it at the same time and racing on the cache.
+
+Numba compiles a kernel once per argument type signature (a "version"),
+when a run first calls it with those types.  A kernel behind a condition
+(dilatancy's lifts behind the friction gate, an outlet's refill, the
+checks of a restart) is compiled by the first run that meets the
+condition, so the warm-up must meet each one:
+
+* the shared scene: the first `warmup` dict of every mechanism that is not
+  warmup_alone, all together;
+* a scene of its own for each warmup_alone mechanism;
+* a scene of its own for each further dict of a mechanism's `warmup` list
+  (a variant: versions the first cannot reach; each says why where the
+  mechanism defines it);
+* a checkpoint of the shared scene written and read back (a restart).
+
+Each scene is a few cells stepped twice.  `python scaling/warmup_coverage.py`
+lists the versions that runs compile after the warm-up, and
+tests/launch/test_warmup.py checks that the shipped scenes add none.
+"""
 import copy
+import tempfile
 import time
 
+BASE_SCENE = {"domain": {"shape": [6, 6], "M": 8, "boundary_x": "periodic"}}
 
-def warmup_scene(alone=None):
-    """A small 2-D scene running every registered mechanism: each one adds
-    its `warmup` sections (mechanisms/base.py); a mechanism that cannot run
-    with all the others (warmup_alone) gets a scene of its own, alone=cls."""
-    from . import mechanisms
-    scene = {"domain": {"shape": [6, 6], "M": 8, "boundary_x": "periodic"}}
-    for cls in mechanisms.registered():
-        wanted = cls is alone if alone is not None else not cls.warmup_alone
-        if not wanted:
-            continue
-        for section, keys in cls.warmup.items():
+
+def warmup_entries(cls):
+    """A mechanism's warm-up sections as a list: its `warmup` dict, or its
+    `warmup` list (the first entry switches it on, the others are variants)."""
+    return list(cls.warmup) if isinstance(cls.warmup, (list, tuple)) else [cls.warmup]
+
+
+def _add(scene, sections):
+    for section, keys in sections.items():
+        if isinstance(keys, dict):
             scene.setdefault(section, {}).update(copy.deepcopy(keys))
+        else:                            # an array of tables ([[mask]], [[inlet]]): the variant's own
+            scene[section] = copy.deepcopy(keys)
+
+
+def warmup_scene(alone=None, variant=0):
+    """A small 2-D scene.  alone=None: every registered mechanism that can
+    run with all the others adds its first `warmup` entry; alone=cls: cls
+    alone (a warmup_alone mechanism), with its variant-th entry added on
+    top when variant > 0."""
+    from . import mechanisms
+    scene = copy.deepcopy(BASE_SCENE)
+    if alone is None:
+        for cls in mechanisms.registered():
+            if not cls.warmup_alone:
+                _add(scene, warmup_entries(cls)[0])
+        return scene
+    entries = warmup_entries(alone)
+    _add(scene, entries[0])
+    if variant:
+        _add(scene, entries[variant])
     return scene
 
 
+def warmup_scenes():
+    """[(label, scene)] of every warm-up scene, the shared one first."""
+    from . import mechanisms
+    scenes = [("shared", warmup_scene())]
+    for cls in mechanisms.registered():
+        if cls.warmup_alone:
+            scenes.append((cls.name, warmup_scene(cls)))
+        for n in range(1, len(warmup_entries(cls))):
+            scenes.append((f"{cls.name} variant {n}", warmup_scene(cls, n)))
+    return scenes
+
+
+def _restart(sim):
+    """Write the simulation's checkpoint and read it into a new one: the
+    restart path's kernels (the size-code check, the recount).  Skipped
+    without a parallel h5py, which cannot write checkpoints at all."""
+    import h5py
+    if not h5py.get_config().mpi:
+        return
+    from .io.checkpoint import read_checkpoint, write_checkpoint
+    from .simulation import Simulation
+    with tempfile.TemporaryDirectory(prefix="hgd_warmup_") as folder:
+        path = write_checkpoint(folder, sim)
+        read_checkpoint(path, Simulation(sim.scene, comm=sim.decomp.comm))
+
+
 def warm_kernels():
+    """Step every warm-up scene twice on this process alone; returns the
+    wall seconds it took."""
     from mpi4py import MPI
 
     from .simulation import Simulation
     t0 = time.perf_counter()
-    from . import mechanisms
-    sim = Simulation(warmup_scene(), comm=MPI.COMM_SELF)
+    (_, shared), *others = warmup_scenes()
+    sim = Simulation(shared, comm=MPI.COMM_SELF)
     sim.step(2)
     sim.local_fields()
-    for cls in mechanisms.registered():
-        if cls.warmup_alone:
-            Simulation(warmup_scene(cls), comm=MPI.COMM_SELF).step(2)
+    _restart(sim)
+    for _, scene in others:
+        Simulation(scene, comm=MPI.COMM_SELF).step(2)
     return time.perf_counter() - t0

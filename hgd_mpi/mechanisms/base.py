@@ -63,7 +63,9 @@ class Mechanism:
     makes_smaller_grains = False        # can create sizes below the initial range
     probability_grows_for_small_grains = False  # its P depends on sizes that way
     snapshot_group = None      # HDF5 group of its own per-snapshot datasets (io/snapshots.py)
-    warmup = {}                # sections that switch it on in the warm-up scene
+    warmup = {}                # sections that switch it on in the warm-up scene, or a list of such dicts:
+                               # the first switches it on, each other is a variant warmed in a scene of its
+                               # own (kernel versions the first cannot reach; hgd_mpi/warmup.py)
     warmup_alone = False       # warmed in a scene of its own (it cannot run with every other one)
     benchmark = {}             # sections added to the benchmark base scene to time it
 

@@ -78,7 +78,12 @@ class Dilatancy(Mechanism):
     }
     changes_counts = True
     reads = ("row_profile",)
-    warmup = {"dilatancy": {}}
+    # The lifts run only past the friction gate (|tan theta| > tan phi): the
+    # variant tilts gravity as a chute does, which also compiles the tilted
+    # sideways thresholds (gravity._tilted_rows).
+    warmup = [{"dilatancy": {}},
+              {"physics": {"gravity_angle": 28.0, "repose_angle": 22.0},
+               "initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}}]
     # (timed on a chute: at theta = 0 the friction gate lifts nothing)
     benchmark = {"dilatancy": {}, "domain": {"boundary_x": "periodic"},
                  "physics": {"gravity_angle": 28.0, "repose_angle": 22.0}}

@@ -114,7 +114,9 @@ class Outlet(Mechanism):
     }
     changes_counts = True
     counters = ("outflow",)
-    warmup = {"outlet": {"x": [0.5, 1.0], "y": [0.0, 0.2]}}
+    # Under the warm-up's column of grains (x < 0.5), so that it drains in
+    # the first step and the refill kernel runs.
+    warmup = {"outlet": {"x": [0.0, 0.5], "y": [0.0, 0.2], "refill": True}}
     benchmark = {"outlet": {"x": [0.4, 0.6], "y": [0.0, 0.05]}}
     snapshot_group = "outlets"
 
