@@ -22,6 +22,7 @@ The scenes run with plots and their reports off (the reports read a whole
 run and run on rank 0 alone, after the ranks are done).
 """
 import argparse
+import importlib
 import json
 import os
 import pickle
@@ -42,7 +43,7 @@ def cache_versions(cache_dir):
     the Numba cache folder `cache_dir`.  The index file of a function is a
     pickled format version followed by a pickle of (source stamp,
     {(signature, target, code hashes): data file name})."""
-    import numba  # noqa: F401  (the signatures unpickle into numba types)
+    importlib.import_module("numba")        # the signatures unpickle into numba types
     found = set()
     for index in Path(cache_dir).rglob("*.nbi"):
         # "<module>.<function>-<line>.py311.nbi" in "<folder>_<hash of its path>"

@@ -1,0 +1,45 @@
+"""`hgd-mpi warmup` compiles every kernel version the shipped scenes need:
+in a fresh Numba cache, after the warm-up, each shipped scene run for two
+steps (on 2 ranks; the 0-D comminution, one column, on one) adds no
+version to the cache.  A version it did add is one the ranks of a
+parallel job would compile at the same time, racing on the cache.
+
+Most of this test's time is the warm-up's own compile in the empty cache
+(scaling/warmup_coverage.py measures the same, per scene)."""
+import math
+import subprocess
+import sys
+
+import pytest
+
+from hgd_mpi.config import load_scene
+from hgd_mpi.scenes import find_scene, shipped_scenes
+from scaling.warmup_coverage import cache_versions
+
+from .mpijobs import mpi_env, run_commands_in_one_job
+
+
+def run_args(name, out):
+    return ["run", name, "--output", out, "--no-progress", "--no-plots", "--steps", "2",
+            "--set", 'run.report="none"']
+
+
+@pytest.mark.timeout(900)
+def test_shipped_scenes_compile_nothing_after_the_warmup(tmp_path, monkeypatch):
+    cache = tmp_path / "numba_cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))        # every job below: mpi_env() reads it
+    r = subprocess.run([sys.executable, "-m", "hgd_mpi", "warmup"], capture_output=True, text=True,
+                       env=mpi_env(), timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    warmed = cache_versions(cache)
+    assert len(warmed) >= 30, sorted(warmed)        # the cache is where this test looks
+
+    one_column = {name for name in shipped_scenes() if math.prod(load_scene(str(find_scene(name))).shape) == 1}
+    assert one_column == {"comminution"}
+    for ranks, names in ((2, [n for n in shipped_scenes() if n not in one_column]), (1, sorted(one_column))):
+        commands = {name: run_args(name, tmp_path / "runs" / f"{name}_{ranks}") for name in names}
+        for name, done in run_commands_in_one_job(ranks, commands, tmp_path / f"job_{ranks}",
+                                                  seconds_per_command=40).items():
+            assert done.returncode == 0, (name, done.stderr[-3000:])
+    new = sorted(cache_versions(cache) - warmed)
+    assert not new, "compiled after the warm-up:\n" + "\n".join(f"{f} ({where}) {sig}" for where, f, sig in new)
