@@ -154,7 +154,7 @@ def _one_pair(grains_row, down, speed):
     flight = (velocity, 1.0, np.int64(M // 2))
     for substep, second in ((0, False), (1, True)):
         params = (np.int64(M), np.zeros(2), fixed_drift(np.zeros(counts.shape)), second, none3, False, no_caps, down)
-        vertical_substep(block, pairs, (7, 9, 1, substep), params,
+        vertical_substep(block, pairs, (7, 9, np.uint64(1), substep), params,
                          np.zeros((0, 0, 0, 2), dtype=np.int64), flight)
     return int(counts[0, 1, 0]), int(counts[0, 2, 0])
 
