@@ -121,9 +121,6 @@ class Simulation:
         """The sub-steps of one step in id order; a sub-step id declared by
         several mechanisms is one sweep, run by the first of them.  Called
         again on a new decomposition (a rebalance), with new arrays."""
-        # The lattice's halo plans by (axis, low, high), looked up once
-        # (the decomposition caches them by the arrays' ids, dearer to ask).
-        self._halo_plans = {}
         owners = {}
         for cls in self.scene.mechanisms:
             for sub in cls.substeps(self.scene):
@@ -246,11 +243,7 @@ class Simulation:
         if not (low or high):
             return None
         t0 = time.perf_counter()
-        key = (axis, low, high)
-        if key not in self._halo_plans:
-            self._halo_plans[key] = lattice_halo_plan((self.cells, self.counts), self.decomp, axis, low, high,
-                                                      direct=(True, False))
-        plan = self._halo_plans[key]
+        plan = lattice_halo_plan((self.cells, self.counts), self.decomp, axis, low, high, direct=(True, False))
         if plan is not None:
             plan.start()
         self.halo_seconds += time.perf_counter() - t0

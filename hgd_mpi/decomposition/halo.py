@@ -205,7 +205,7 @@ def lattice_halo_plan(arrays, decomp, axis, low=True, high=True, direct=None):
     the first time, cached on decomp), or None when no message is needed.
     direct: per array, whether it may be received straight into its halo
     (default: all)."""
-    key = ("lattice", tuple(id(a) for a in arrays), axis, bool(low), bool(high))
+    key = ("lattice", *map(id, arrays), axis, bool(low), bool(high))     # every step: kept cheap
     plans = decomp.halo_plans
     plan = plans.get(key)
     if plan is None:
