@@ -260,16 +260,16 @@ def _cell_scale(cells, counts, z, y, x, M, inv_size, adv_scale, exponent):
 
 
 @numba.njit(inline="always", cache=True)
-def _start_of_step_scale(cells, counts, z, y, x, M, drift, step):
-    """Make drift's scale of cell (z, y, x) that of the start of the step.
-    Called for both cells of a pair before it can move anything, so a cell
-    not yet stamped in this step still holds what it held at the start:
-    both vertical sub-steps read start-of-step scales, and a pair's rate
-    does not depend on the order in which the pairs were visited (a cell
-    is the lower cell of one pair and the upper of another)."""
-    scale, stamps, inv_size, adv, exponent = drift
-    if stamps.size > 0 and stamps[z, y, x] != step:
-        scale[z, y, x] = _cell_scale(cells, counts, z, y, x, M, inv_size, adv[0], exponent)
+def _start_of_step_scale(cells, counts, z, y, x, M, scale, stamps, inv_size, adv_scale, exponent, step):
+    """Make scale[z, y, x] that of the start of the step (drift's arrays
+    one by one, as for the pair helpers above).  Called for both cells of
+    a pair before it can move anything, so a cell not yet stamped in this
+    step still holds what it held at the start: both vertical sub-steps
+    read start-of-step scales, and a pair's rate does not depend on the
+    order in which the pairs were visited (a cell is the lower cell of one
+    pair and the upper of another)."""
+    if stamps[z, y, x] != step:
+        scale[z, y, x] = _cell_scale(cells, counts, z, y, x, M, inv_size, adv_scale, exponent)
         stamps[z, y, x] = step
 
 
@@ -362,7 +362,9 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
     pair_lo, pair_gid = pairs
     key0, key1, step, substep = draw
     cap, pow_neg_e, drift, second, wall, deficit, caps, down = params
-    drift_scale = drift[0]
+    drift_scale, stamps, inv_size, adv, exponent = drift
+    lazy_drift = stamps.size > 0        # scales computed where read (NO_STAMPS: fixed)
+    adv_scale = adv[0]
     stamp = np.int64(step)
     speed, step_per_cell, contact = flight
     has_wall = wall.size > 0            # masks ([[mask]]): wall[z, y, x] = 1 for a masked cell
@@ -400,9 +402,11 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
                     continue
                 gx = offset[2] + lx - owned[2, 0]
                 gid = _global_linear(gz, gy, gx, gshape)
-                # Both cells keep their start-of-step scales before this pair moves anything.
-                _start_of_step_scale(cells, counts, lz, up, lx, M, drift, stamp)
-                _start_of_step_scale(cells, counts, lz, low, lx, M, drift, stamp)
+                if lazy_drift:      # both cells keep their start-of-step scales before this pair moves anything
+                    _start_of_step_scale(cells, counts, lz, up, lx, M, drift_scale, stamps, inv_size, adv_scale,
+                                         exponent, stamp)
+                    _start_of_step_scale(cells, counts, lz, low, lx, M, drift_scale, stamps, inv_size, adv_scale,
+                                         exponent, stamp)
                 p_flight = 0.0
                 if has_speed:       # the donor's speed carries its grains
                     p_flight = flight_probability(np.float64(speed[lz, up, lx]) * step_per_cell, n_low, M)
