@@ -1,5 +1,5 @@
-"""A tilted gravity in 2-D: `[physics] gravity_angle` theta (docs/model.md,
-"Tilted gravity").
+"""A tilted gravity: `[physics] gravity_angle` theta in 2-D, `[physics]
+gravity_direction` in 3-D (docs/model.md, "Tilted gravity").
 
 Gravity points along (-sin theta, -cos theta) in (x, y): theta > 0 tilts
 it towards -x, so voids drift along -g = (sin theta, cos theta) and grains
@@ -27,6 +27,13 @@ paths, so its bits are those of an untilted scene):
 
 The kernels get the two directions as rows of one table: row 0 for a
 grain moving +x (from the pair's lower column), row 1 for -x.
+
+In 3-D, `gravity_direction` = [gx, gy, gz] (gy < 0) gives -g as a unit
+vector a = (a_x, a_y, a_z) (drift_vector): the drift along y is u a_y,
+along x and z u a_x and u a_z with their own tables (as along x above),
+and the gate of a sideways pair brings the surface back to within phi of
+the plane normal to g along the ray from that plane's slope
+(kernels/cross_slope.py, tilted_thresholds).
 """
 import math
 
@@ -46,6 +53,11 @@ KEYS = {
                             "-Omega, theta(t) = gravity_angle + Omega t over the full circle (2-D; needs a "
                             "[[mask]] closing the domain's two outer rows and columns: docs/model.md, \"The drum\")",
                             lo=-1e3, hi=1e3),
+    "gravity_direction": Key("list", None, "", "3-D: the direction g points along, [gx, gy, gz] (its length "
+                             "does not matter; gy < 0): voids drift along -g; a component along x or z needs "
+                             "that axis periodic (an inclined chute; docs/model.md, \"Tilted gravity\")",
+                             lo=-1e6, hi=1e6, length=(3,), default_text="[0, -1, 0]",
+                             valid_text="3 numbers [gx, gy, gz], gy < 0"),
 }
 
 NEVER = 1 << 40          # a threshold no window difference reaches: that direction never moves
@@ -53,6 +65,34 @@ NEVER = 1 << 40          # a threshold no window difference reaches: that direct
 
 def angle(scene):
     return float(scene.data["physics"].get("gravity_angle", 0.0))
+
+
+def direction(scene):
+    """[physics] gravity_direction as given (None when absent)."""
+    return scene.data["physics"].get("gravity_direction")
+
+
+def drift_vector(scene):
+    """-g as a unit vector (a_x, a_y, a_z), the direction voids drift
+    along: (sin theta, cos theta, 0) in 1-D and 2-D (components), -g/|g|
+    of gravity_direction in 3-D; (0, 1, 0) untilted.  Not for a rotating
+    drum (its direction changes every step)."""
+    g = direction(scene)
+    if g is None:
+        s, c = components(scene)
+        return s, c, 0.0
+    norm = math.sqrt(sum(v * v for v in g))
+    return tuple(-v / norm + 0.0 for v in g)        # + 0.0: no -0 where g has a 0
+
+
+def tilted(scene):
+    """Does a fixed gravity point anywhere but -y?  Untilted scenes take
+    none of the tilt's paths (their bits stay those of a scene without
+    the keys)."""
+    if rotation(scene) != 0.0:
+        return False
+    a_x, a_y, a_z = drift_vector(scene)
+    return a_x != 0.0 or a_z != 0.0
 
 
 def rotation(scene):
@@ -92,21 +132,53 @@ def components(scene):
 
 
 def check(scene):
-    """A tilted gravity needs a 2-D scene with a periodic x axis: material
-    that flows downhill must come back in at the top of the chute."""
+    """A tilted gravity needs a periodic axis along each of its horizontal
+    components: material that flows downhill must come back in at the top
+    of the chute.  gravity_angle is the 2-D key, gravity_direction the 3-D one."""
     theta = angle(scene)
+    if direction(scene) is not None:
+        _check_direction(scene)
     if rotation(scene) != 0.0:
         _check_drum(scene)
         return
     if theta == 0.0:
         return
     if scene.ndim != 2:
+        hint = (" (in 3-D, give [physics] gravity_direction = [gx, gy, gz], e.g. "
+                f"[{-math.sin(math.radians(theta)):.4g}, {-math.cos(math.radians(theta)):.4g}, 0] for this tilt)"
+                if scene.ndim == 3 else "")
         raise SceneError(f"{scene.source}: [physics] gravity_angle = {theta:g}: a tilted gravity is for "
-                         f"2-D scenes (shape = [nx, ny]); this scene is {scene.ndim}-D")
+                         f"2-D scenes (shape = [nx, ny]); this scene is {scene.ndim}-D{hint}")
     if not scene.periodic[2]:
         raise SceneError(f"{scene.source}: [physics] gravity_angle = {theta:g} tilts gravity along x: it "
                          f"needs [domain] boundary_x = \"periodic\" (an inclined chute); valid range "
                          f"[-90, 90] degrees with a periodic x axis, 0 otherwise")
+
+
+def _check_direction(scene):
+    """gravity_direction: 3-D only, pointing down (gy < 0: the tilt from -y
+    below 90 degrees), no gravity_angle or gravity_rotation beside it, and a
+    periodic axis along each horizontal component."""
+    g = direction(scene)
+    where = f"{scene.source}: [physics] gravity_direction = [{', '.join(f'{v:g}' for v in g)}]"
+    if scene.ndim != 3:
+        raise SceneError(f"{where} is for 3-D scenes (shape = [nx, ny, nz]); this scene is {scene.ndim}-D "
+                         f"(in 2-D, tilt gravity with [physics] gravity_angle, in [-90, 90] degrees)")
+    if angle(scene) != 0.0 or rotation(scene) != 0.0:
+        raise SceneError(f"{where}: give either gravity_direction (3-D) or gravity_angle / gravity_rotation "
+                         f"(2-D), not both")
+    if not g[1] < 0.0:
+        raise SceneError(f"{where}: gy must be < 0 (gravity pointing down, its tilt from -y below 90 "
+                         f"degrees); valid: [gx, gy, gz] with gy < 0")
+    for axis, name, component in ((2, "x", g[0]), (0, "z", g[2])):
+        if component != 0.0 and not scene.periodic[axis]:
+            raise SceneError(f"{where} tilts gravity along {name}: it needs [domain] boundary_{name} = "
+                             f"\"periodic\" (an inclined chute), or g{name} = 0")
+
+
+def tilt_degrees(scene):
+    """The angle between g and -y, degrees."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, drift_vector(scene)[1]))))
 
 
 def lateral_thresholds(scene, r_lat, r_tilt, sin_theta):
@@ -178,6 +250,17 @@ def repose_clause(scene, phi):
     if rotation(scene) != 0.0:
         return (f"; gravity_rotation {rotation(scene):g} rad/s: phi is measured against the turning gravity, "
                 f"a surface rests within phi of the plane normal to g at every step")
+    if direction(scene) is not None:
+        if not tilted(scene):
+            return ""
+        a_x, a_y, a_z = drift_vector(scene)
+        tilt = tilt_degrees(scene)
+        text = (f"; gravity_direction tilted {tilt:.4g} deg from -y: a surface rests within phi of the plane "
+                f"normal to g, which descends {math.degrees(math.atan(a_x / a_y)):.4g} deg towards +x and "
+                f"{math.degrees(math.atan(a_z / a_y)):.4g} deg towards +z")
+        if tilt > phi:
+            text += " (tilt > phi: a level surface flows downhill)"
+        return text
     if theta == 0.0:
         return ""
     text = (f"; gravity_angle {theta:g} deg: against the lattice a surface descending towards -x rests up to "
@@ -192,10 +275,9 @@ def tilted_rates(scene, rates):
     advection rate rates[0] along y is u cos(theta) of the untilted one;
     with theta = +-90 deg nothing drifts along y and the tangential drift
     u |sin theta| / dx takes its place."""
-    theta = angle(scene)
-    if theta == 0.0 or rotation(scene) != 0.0:
+    if not tilted(scene):
         return rates
-    sin_theta, cos_theta = components(scene)
+    a_x, a_y, a_z = drift_vector(scene)
     dx = scene.data["domain"]["cell_size"]
-    first = rates[0] * abs(cos_theta) if cos_theta != 0.0 else scene.u / dx * abs(sin_theta)
+    first = rates[0] * abs(a_y) if a_y != 0.0 else scene.u / dx * max(abs(a_x), abs(a_z))
     return [first] + list(rates[1:])

@@ -36,11 +36,31 @@ in every run: docs/model.md section 12.)  A z pair reads the
 x-differences alike.  Everything is read from the counts at the start
 of the sub-step and computed in the same floating point operations
 everywhere, so the result is the same on every rank.
+
+Under a tilted gravity (`[physics] gravity_direction`, -g = a, a unit
+vector with a_y > 0) a surface rests while its normal makes at most phi
+with a (docs/model.md, "Tilted gravity").  In grains per cell, with s =
+(S, C) the pair's slope descending along its axis and across it (C the
+signed cross slope, counted as above), the plane normal to g has the
+slope s0 = cap (a_own, a_cross) / a_y.  tilted_thresholds brings s back
+along the ray from s0: with d = s - s0, k = a_own d_own + a_cross d_cross,
+the ray leaves the cone of rest at
+
+    lambda* = q / (a_y (sqrt(|d|^2 - k^2) - k tan(phi)))
+
+(no crossing when the denominator is <= 0: the whole ray rests), so the
+pair moves while lambda* < 1, towards S* = s0_own + lambda* d_own, by the
+same anchored staircase T_eff.  Untilted (a = (0, 1, 0)) this is the rule
+above, q' = q |S| / sqrt(S^2 + c^2); on a level chute steeper than phi the
+downhill threshold is negative, as in 2-D.
 """
 import math
 
 import numba
 import numpy as np
+
+NO_TILT = np.zeros(0)       # the tilt argument of an untilted gravity
+NEVER = np.int64(1 << 40)   # a threshold no window difference reaches (gravity.NEVER)
 
 
 @numba.njit(inline="always", cache=True)
@@ -106,3 +126,30 @@ def cross_threshold(threshold, diff, g, q, delta, wide, wall_rows, has_wall, val
     # side of the domain would get thresholds unrelated to its T(g).
     step = math.floor(g * q + 1e-9)
     return np.int64(math.floor(g * q + q_eff + 1e-9)) - np.int64(step)
+
+
+@numba.njit(inline="always", cache=True)
+def tilted_thresholds(diff, g, q, delta, tilt, cap, wide, wall_rows, has_wall, valid, axis, z, w, x, z2, x2):
+    """(t_ab, t_ba) of the pair (z, x)-(z2, x2) along `axis` at row w of wide
+    under a tilted gravity (module docstring): window difference diff (S,
+    any sign), global index g along its axis, q = cap tan(phi), rounding
+    allowance delta, tilt = (a along the axis, a_y, a across it), cap the
+    scalar cap.  The direction the pair does not move in gets NEVER."""
+    cross_axis = 2 if axis == 0 else 0
+    d = (_column_cross(wide, wall_rows, has_wall, valid, cross_axis, z, w, x)
+         + _column_cross(wide, wall_rows, has_wall, valid, cross_axis, z2, w, x2))
+    cross = max(abs(d) / 4.0 - delta, 0.0)
+    if d > 0:
+        cross = -cross          # d counts the rise towards +cross; s the descent
+    a_own, a_y, a_cross = tilt[0], tilt[1], tilt[2]
+    d_own = diff - cap * a_own / a_y
+    d_cross = cross - cap * a_cross / a_y
+    k = a_own * d_own + a_cross * d_cross
+    denominator = a_y * (math.sqrt(max(d_own * d_own + d_cross * d_cross - k * k, 0.0)) - k * q / cap)
+    if denominator <= q or d_own == 0.0:
+        return NEVER, NEVER             # lambda* >= 1 (or no crossing): at rest
+    target = cap * a_own / a_y + q / denominator * d_own
+    step = math.floor(g * q + 1e-9)
+    if d_own > 0.0:                     # a donates until S = target
+        return np.int64(math.floor(g * q + target + 1e-9)) - np.int64(step), NEVER
+    return NEVER, np.int64(math.floor(g * q - target + 1e-9)) - np.int64(step)

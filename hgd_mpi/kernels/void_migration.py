@@ -58,7 +58,7 @@ from .columns import column_sum
 # a change to an inlined helper of another file (cross_threshold) the cache
 # of lateral_substep is stale until this file changes too (or its entry in
 # NUMBA_CACHE_DIR is removed).
-from .cross_slope import cross_threshold
+from .cross_slope import cross_threshold, tilted_thresholds
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
@@ -628,11 +628,12 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     block's cell (z, y, x) at the start of the sub-step, for the rows of
     the block and two more on each side along y (the gate reads two rows
     either side; beyond a wall they read as the floor below and empty
-    above); cross = (q, valid): in 3-D (q = cap tan(phi) >= 0) the gate's
+    above); cross = (q, valid, rounding, tilt): in 3-D (q = cap tan(phi) >= 0) the gate's
     threshold falls with the slope across the pair, from the pair's own
     step of the table (kernels/cross_slope.py;
     wide must then be fresh in the halo on both sides across, edges
-    included), q < 0 turns that off; walls = (wall, wall_rows): uint8, 1 for a masked cell, of the
+    included), q < 0 turns that off; a non-empty tilt (3-D, tilted
+    gravity) replaces both directions' thresholds by tilted_thresholds; walls = (wall, wall_rows): uint8, 1 for a masked cell, of the
     padded block and of wide's rows (empty arrays without masks): a pair
     with a masked cell takes no part, and a masked cell reads as cap in the
     gate window; bulk = (bulk_min, floor_rows, free_draw, deficit): a pair inside
@@ -651,7 +652,8 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     count_faces = faces.shape[0] > 0
     per_cell_cap = caps.size > 0        # nu_cs_law = "critical_state": each cell's own cap
     wide, shift, cross = rows
-    q_cross, valid, cross_delta = cross             # 3-D: the threshold falls with the slope across the pair (q_cross < 0: off)
+    q_cross, valid, cross_delta, tilt = cross       # 3-D: the threshold falls with the slope across the pair (q_cross < 0: off)
+    tilted = tilt.size > 0                          # 3-D under a tilted gravity (kernels/cross_slope.py)
     bulk_min, floor_rows, free_draw, deficit = bulk
     wall, wall_rows = walls             # masks: of the block, and of wide's rows (uint8; empty without)
     has_wall = wall.size > 0
@@ -728,8 +730,12 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                 diff = 0
                 for i in range(5):
                     diff += wide[z, w + i - 2, x] - wide[z2, w + i - 2, x2]
-                if q_cross >= 0.0:
-                    # 3-D (never tilted: t_ab = t_ba): the gradient's magnitude, not
+                if q_cross >= 0.0 and tilted:
+                    # 3-D, tilted: within phi of the plane normal to g (a level surface may flow).
+                    t_ab, t_ba = tilted_thresholds(diff, pair_gid[p], q_cross, cross_delta, tilt, cap, wide,
+                                                   wall_rows, has_wall, valid, axis, z, w, x, z2, x2)
+                elif q_cross >= 0.0:
+                    # 3-D (untilted: t_ab = t_ba): the gradient's magnitude, not
                     # this component alone, must stay within tan(phi).
                     if diff == 0:
                         continue

@@ -37,6 +37,7 @@ from .. import gravity
 from .. import sizes as size_codes
 from ..decomposition import exchange_axis
 from ..decomposition.halo import count_exchange
+from ..kernels.cross_slope import NO_TILT
 from ..kernels.void_migration import NO_FLIGHT, fixed_drift, lateral_substep, stamp_rows, vertical_substep
 from ..masks import padded_wall
 from ..rates import DIFFUSION, DRIFT
@@ -280,8 +281,8 @@ class VoidMigration(Mechanism):
         phy, dx = scene.data["physics"], scene.data["domain"]["cell_size"]
         up = scene.u / dx * (scene.s_max / scene.s_min) ** phy["segregation_exponent"]
         lat = phy["alpha"] * scene.u * scene.s_max / dx ** 2 if scene.ndim > 1 else 0.0
-        if gravity.angle(scene) != 0.0 and gravity.rotation(scene) == 0.0:
-            up *= abs(gravity.components(scene)[1])       # the drift along y is u cos(theta)
+        if gravity.tilted(scene):
+            up *= abs(gravity.drift_vector(scene)[1])     # the drift along y is u cos(theta)
         return up, lat
 
     @classmethod
@@ -293,10 +294,12 @@ class VoidMigration(Mechanism):
         sides = 4 if scene.ndim == 3 and scene.shape[0] > 1 else 2
         group = f"max P_up + {sides} max P_lat"
         terms = [(group, up, DRIFT, 1.0), (group, lat, DIFFUSION, float(sides))]
-        if gravity.angle(scene) != 0.0 or gravity.rotation(scene) != 0.0:
+        if gravity.tilted(scene) or gravity.rotation(scene) != 0.0:
             # The downhill move's q_up <= P_drift(u |sin| dt/dx) + P_diffusion (rates.py);
-            # a rotating drum takes every angle: |sin| <= 1.
-            sin = 1.0 if gravity.rotation(scene) != 0.0 else abs(gravity.components(scene)[0])
+            # a rotating drum takes every angle: |sin| <= 1.  In 3-D the
+            # larger of the drifts along x and z.
+            a_x, _, a_z = gravity.drift_vector(scene) if gravity.tilted(scene) else (1.0, 0.0, 0.0)
+            sin = max(abs(a_x), abs(a_z))
             terms.append((group, scene.u / scene.data["domain"]["cell_size"] * sin, DRIFT, float(sides)))
         return terms
 
@@ -325,9 +328,10 @@ class VoidMigration(Mechanism):
         self.pow_neg_e = np.zeros_like(size)
         self.pow_neg_e[1:] = size[1:] ** (-e)
         self.adv_scale = sc.u * sc.dt / dx          # drift per step = adv_scale (s_h / s)^e cells
-        sin_theta, cos_theta = gravity.components(sc)
-        if gravity.angle(sc) != 0.0:
-            self.adv_scale *= cos_theta             # the y component of the drift along -g
+        a_x, a_y, a_z = gravity.drift_vector(sc)     # -g (hgd_mpi/gravity.py)
+        tilted = gravity.tilted(sc)
+        if tilted:
+            self.adv_scale *= a_y                   # the y component of the drift along -g
         # floor(P_lat * 2**32) for every code up to s_max (no larger grain
         # can occur; smaller ones appear when crushing makes fines, and P_lat
         # ~ s is smaller for them); the draw is an integer comparison.
@@ -337,11 +341,13 @@ class VoidMigration(Mechanism):
         r_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[1:hi + 1]
         self.lat_threshold = np.zeros((2,) + size.shape, dtype=np.uint64)
         self.lat_threshold[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, 0.0, 0.0)
-        self.lat_threshold_x = self.lat_threshold
-        if gravity.angle(sc) != 0.0:
+        self.lat_threshold_x = self.lat_threshold_z = self.lat_threshold
+        if tilted and a_x != 0.0:
             self.lat_threshold_x = np.zeros_like(self.lat_threshold)
-            self.lat_threshold_x[:, 1:hi + 1] = gravity.lateral_thresholds(
-                sc, r_lat, sc.u * sc.dt / dx * abs(sin_theta), sin_theta)
+            self.lat_threshold_x[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, sc.u * sc.dt / dx * abs(a_x), a_x)
+        if tilted and a_z != 0.0:
+            self.lat_threshold_z = np.zeros_like(self.lat_threshold)
+            self.lat_threshold_z[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, sc.u * sc.dt / dx * abs(a_z), a_z)
         self.cap = smallest_count_at_or_above(phy["nu_cs"], sc.M)
         # T of every pair along the sideways axis, and grad_lim = floor(q),
         # the smaller of the two values it takes; [0] a grain moving +axis,
@@ -350,7 +356,7 @@ class VoidMigration(Mechanism):
         self.thresholds = np.repeat(repose_thresholds(self.cap, phy["repose_angle"], n_pairs)[None], 2, axis=0)
         self.grad_lim = int(self.thresholds.min()) if self.thresholds.size else 0
         self.thresholds_x = self.thresholds
-        if gravity.angle(sc) != 0.0:
+        if tilted and sc.ndim == 2:
             self.thresholds_x = gravity.directional_thresholds(repose_thresholds, self.cap, phy["repose_angle"],
                                                                gravity.angle(sc), n_pairs)
         # The counts of the rows two either side of the block along y, for
@@ -392,22 +398,30 @@ class VoidMigration(Mechanism):
         self._first = (self.cap, self.pow_neg_e, self.drift, False, walls[0], deficit, self.cell_caps, False)
         self._second = (self.cap, self.pow_neg_e, self.drift, True, walls[0], deficit, self.cell_caps, False)
         self._lateral = (self.cap, self.thresholds, self.lat_threshold,
-                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS]), self._cross_slope()), walls,
+                         (self.wide, np.int64(2 - sim.decomp.halo[Y_AXIS]), self._cross_slope(NO_TILT)), walls,
                          self._bulk_rule(), self.cell_caps, False)
-        self._lateral_x = (self._lateral if self.thresholds_x is self.thresholds else
-                           self._x_tables(self.thresholds_x, self.lat_threshold_x, False))
+        self._lateral_x = self._lateral_z = self._lateral
+        if tilted and sc.ndim == 2:
+            self._lateral_x = self._x_tables(self.thresholds_x, self.lat_threshold_x, False)
+        elif tilted:
+            # 3-D: each axis its own drift tables, and the gate's tilt seen
+            # from it: (along the axis, along y, across it).
+            self._lateral_x = self._axis_tables(self.lat_threshold_x, np.array([a_x, a_y, a_z]))
+            self._lateral_z = self._axis_tables(self.lat_threshold_z, np.array([a_z, a_y, a_x]))
         self._r_lat = r_lat                     # a rotating drum rebuilds its tables every step (_orient)
         self.rotating = gravity.rotation(sc) != 0.0
         self._codes = None                      # (_codes_in_use)
         self.flight = NO_FLIGHT                 # [inertia] puts its speeds in (mechanisms/inertia.py)
 
-    def _cross_slope(self):
-        """(q, valid, rounding) for the kernel's 3-D gate
+    def _cross_slope(self, tilt):
+        """(q, valid, rounding, tilt) for the kernel's 3-D gate
         (kernels/cross_slope.py): q = cap tan(phi) as repose_thresholds
         rounds it, -1 outside 3-D (no cross slope: the 1-D and 2-D bits
         stay); valid[a] = the padded local index range of the domain's
         columns along axis a (all of it when periodic), beyond which a
-        neighbour column is a wall; rounding = CROSS_ROUNDING."""
+        neighbour column is a wall; rounding = CROSS_ROUNDING; tilt: -g
+        seen from the pair's axis (along it, along y, across it) under a
+        tilted gravity in 3-D, NO_TILT (empty) otherwise."""
         sc, d = self.scene, self.sim.decomp
         valid = np.zeros((3, 2), dtype=np.int64)
         for a in (Z_AXIS, X_AXIS):
@@ -418,7 +432,7 @@ class VoidMigration(Mechanism):
         q = -1.0
         if self.cross_axes:
             q = float(f"{self.cap * math.tan(math.radians(sc.data['physics']['repose_angle'])):.12g}")
-        return (q, valid, CROSS_ROUNDING)
+        return (q, valid, CROSS_ROUNDING, tilt)
 
     @property
     def cross_axes(self):
@@ -600,6 +614,14 @@ class VoidMigration(Mechanism):
         return ((self.cap, thresholds, lat_threshold) + self._lateral[3:5]
                 + (self._bulk_rule(lat_threshold), self.cell_caps, up))
 
+    def _axis_tables(self, lat_threshold, tilt):
+        """A sideways axis's arguments under a tilted gravity in 3-D: its
+        move thresholds (the drift along it), and the gate's tilt as seen
+        from it (kernels/cross_slope.py, tilted_thresholds)."""
+        wide, shift, _ = self._lateral[3]
+        return ((self.cap, self.thresholds, lat_threshold, (wide, shift, self._cross_slope(tilt)), self._lateral[4],
+                 self._bulk_rule(lat_threshold), self.cell_caps, False))
+
     def _codes_in_use(self):
         """The size codes the x tables of a rotating drum need, every step:
         those of the whole lattice (collective, once: the same on every
@@ -647,5 +669,5 @@ class VoidMigration(Mechanism):
             # its cells, which the drift scales read.
             exchange_axis(self.wide, self.sim.decomp, X_AXIS if substep.axis == Z_AXIS else Z_AXIS)
         return 0.0, lateral_substep(self.sim.block, substep.axis, pairs, draw,
-                                    self._lateral_x if substep.axis == X_AXIS else self._lateral,
+                                    self._lateral_x if substep.axis == X_AXIS else self._lateral_z,
                                     self.sim.face_counts[substep.axis])

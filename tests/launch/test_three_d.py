@@ -77,12 +77,40 @@ z = [0.6, 1.0]
 y = [0.0, 0.9]
 nu = 0.8
 """,
+    # A chute tilted along x and z at once (30 deg from -y, above phi: a
+    # level surface flows): the drift tables along both axes and the
+    # tilted gate, which reads the slope across each pair (edge and corner
+    # halos), on a bidisperse bed below nu_cs in part.
+    "tilted_chute": """
+[domain]
+shape = [10, 10, 8]
+M = 16
+boundary_x = "periodic"
+boundary_z = "periodic"
+[physics]
+gravity_direction = [-0.5, -1.0, 0.3]
+nu_cs = 0.6
+repose_angle = 25.0
+alpha = 3.0
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.002]
+[initial]
+kind = "layers"
+[[initial.layers]]
+y = [0.0, 0.4]
+nu = 0.6
+[[initial.layers]]
+y = [0.4, 0.7]
+nu = 0.45
+""",
 }
 
 RUNS = {"round_silo": [(1, None), (2, None), (3, None), (4, None), (2, "2x1x1"), (2, "1x1x2"), (4, "1x2x2"),
                         (4, "2x1x2")],
         # wraps along x and z across ranks; the 3-D gate reads edge and corner halos (1x2x2, 2x1x2)
-        "periodic_column": [(1, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
+        "periodic_column": [(1, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")],
+        "tilted_chute": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
 
 
 def grid_lines(ranks, grid, job, names):
@@ -106,8 +134,9 @@ def grid_runs(tmp_path_factory):
 def test_3d_byte_identical_on_any_rank_count_and_grid(name, grid_runs):
     results = grid_runs[name][1]
     ref = results[(1, None)]
-    assert ref["lattice"].shape[1:4] == (int(name == "round_silo") * 2 + 6, 12 - 2 * (name != "round_silo"),
-                                          10 - 2 * (name != "round_silo"))
+    import tomllib
+    nx, ny, nz = tomllib.loads(SCENES[name])["domain"]["shape"]
+    assert ref["lattice"].shape[1:4] == (nz, ny, nx)
     first, last = ref["lattice"][0], ref["lattice"][-1]
     assert not np.array_equal(first, last)
     # Grains moved along z: some (y, x) column of cells changed its count

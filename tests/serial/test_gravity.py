@@ -74,15 +74,21 @@ def tilted_heap(phi, theta, nx=80, ny=28):
     while sim.step_index - 1 - sim.last_change_step < sim.scene.rest_steps:
         assert sim.step_index < 50_000, "the heap did not come to rest"
         sim.step(200)
-    h = sim.fields()["nu"][0].sum(axis=0) / 0.5
-    x = np.arange(nx)
+    return [abs(s) for s in flank_slopes(sim.fields()["nu"][0].sum(axis=0) / 0.5)]
+
+
+def flank_slopes(h):
+    """The slopes (degrees, descending towards +x) of the two flanks of the
+    height profile h: least squares through the columns between 15 % and
+    85 % of the top, on each side of it."""
+    x = np.arange(h.size)
     flank = (h > 0.15 * h.max()) & (h < 0.85 * h.max())
     top = int(np.argmax(h))
-    angles = []
+    slopes = []
     for side in (flank & (x < top), flank & (x > top)):
         assert side.sum() >= 8
-        angles.append(math.degrees(math.atan(abs(np.polyfit(x[side], h[side], 1)[0]))))
-    return angles
+        slopes.append(-math.degrees(math.atan(np.polyfit(x[side], h[side], 1)[0])))
+    return slopes
 
 
 def test_a_heap_in_tilted_gravity_rests_at_phi_to_the_plane_normal_to_g():
@@ -288,3 +294,154 @@ def test_dilatancy_keeps_the_face_counts_exact_and_does_not_change_the_scheme_wi
     a.step(200)
     b.step(200)
     assert a.gather().tobytes() == b.gather().tobytes()
+
+
+# ---------------------------------------------------------------- 3-D: [physics] gravity_direction
+
+def _unit(g):
+    g = np.asarray(g, dtype=np.float64)
+    return -g / np.linalg.norm(g)           # -g: where voids drift
+
+
+def test_in_3d_a_lone_void_drifts_along_minus_g_and_spreads_with_the_set_diffusivity():
+    """gravity_direction = (-0.3, -1, 0.2) (tilted 19.8 deg from -y, along
+    -x and +z): 400 lone voids (one per k-layer, as in 2-D above) in a full
+    bed periodic along x and z travel 15 cells along -g.  Mean
+    displacements along x, y and z against u a t, and the variances along x
+    and z against 2 D t, each within 4 standard errors (sample standard
+    deviations over sqrt(400)): a false failure has a chance below 1e-4
+    per check.  (On a domain 40 columns wide, unwrapped around zero, 2 %
+    of the walkers wrapped and the drift came out 3 standard errors short,
+    in 2-D as in 3-D.)"""
+    g = [-0.3, -1.0, 0.2]
+    a = _unit(g)
+    M, n, ny, alpha, seed = 400, 56, 40, 20.0, 5
+    sim = Simulation({"domain": {"shape": [n, ny, n], "M": M, "cell_size": 0.01, "boundary_x": "periodic",
+                                 "boundary_z": "periodic"},
+                      "physics": {"nu_cs": 1.0, "alpha": alpha, "P_stab": 0.5, "gravity_direction": g},
+                      "grains": {"size": 1e-3}, "initial": {"kind": "filled", "nu": 1.0}, "run": {"seed": seed}})
+    rng = np.random.default_rng(seed)
+    x0, y0, z0 = rng.integers(0, n, size=M), rng.integers(5, 15, size=M), rng.integers(0, n, size=M)
+    block = sim.owned_cells().copy()
+    block[z0, y0, x0, np.arange(M)] = 0
+    sim.set_owned_cells(block)
+    sc = sim.scene
+    r = sc.u * sc.dt / 0.01
+    steps = math.ceil(15 / r)
+    sim.step(steps)
+    zs, ys, xs, ks = np.nonzero(sim.gather() == 0)
+    assert ks.size == M
+    order = np.argsort(ks)
+    D = alpha * sc.u * 1e-3 * sc.dt / 0.01 ** 2
+    se = math.sqrt(M)
+    for axis, end, start, a_i in (("x", xs, x0, a[0]), ("y", ys, y0, a[1]), ("z", zs, z0, a[2])):
+        # Unwrapped within n/2 = 28 cells of the expected displacement: 3.6
+        # standard deviations of the spread (sqrt(2 D t) = 7.7 cells), so
+        # hardly a walker (3e-4 of them) is counted a period off.
+        expected = steps * r * a_i
+        d = end[order] - start - expected
+        if axis != "y":
+            d = (d + n / 2) % n - n / 2
+        d = d + expected
+        assert abs(d.mean() - steps * r * a_i) < 4 * d.std() / se, (axis, d.mean(), steps * r * a_i)
+        if axis != "y":
+            assert segregation_mixing_probabilities(r * abs(a_i), D)[1] > 0.0   # the exact range
+            dev = (d - steps * r * a_i) ** 2
+            assert abs(dev.mean() - 2 * D * steps) < 4 * dev.std() / se, (axis, dev.mean(), 2 * D * steps)
+
+
+def cone_of_rest(phi, a):
+    """The slopes (degrees, descending towards +x) at which a surface level
+    along z rests under -g = a: its normal (tan, 1, 0) within phi of a."""
+    a_x, a_y, _ = a
+    c = math.cos(math.radians(phi))
+    roots = np.roots([a_x * a_x - c * c, 2 * a_x * a_y, a_y * a_y - c * c])
+    return sorted(math.degrees(math.atan(t)) for t in roots.real)
+
+
+def tilted_ridge(phi, g, along_x, n=80, ny=28, width=4):
+    """A ridge 20 cells wide, 22 high and `width` cells long, uniform along
+    its length (along x with along_x, else along z), in a domain periodic
+    along x and z, run until rest; flank_slopes across it (mass heights
+    averaged along the ridge; descending towards +z with along_x), and the
+    largest spread of the heights along the ridge."""
+    across = "z" if along_x else "x"
+    shape = [width, ny, n] if along_x else [n, ny, width]          # [nx, ny, nz]
+    sim = Simulation({"domain": {"shape": shape, "M": 30, "cell_size": 0.01, "boundary_x": "periodic",
+                                 "boundary_z": "periodic"},
+                      "physics": {"nu_cs": 0.5, "repose_angle": phi, "alpha": 4.0, "gravity_direction": g},
+                      "grains": {"size": 1e-3},
+                      "initial": {"kind": "column", across: [0.375, 0.625], "y": [0.0, 22 / ny], "nu": 0.5},
+                      "run": {"seed": 1, "until": "rest", "steps": 10**6}})
+    while sim.step_index - 1 - sim.last_change_step < sim.scene.rest_steps:
+        assert sim.step_index < 60_000, "the ridge did not come to rest"
+        sim.step(200)
+    h = sim.fields()["nu"].sum(axis=1) / 0.5            # (z, x)
+    profile = h.mean(axis=1) if along_x else h.mean(axis=0)
+    spread = float((h.std(axis=1) if along_x else h.std(axis=0)).max())
+    return flank_slopes(profile), spread
+
+
+def test_a_3d_ridge_in_tilted_gravity_rests_within_phi_of_the_plane_normal_to_g():
+    """phi = 30.  Gravity tilted 10 deg along -z, a ridge along x: its
+    flanks across z rest at phi -+ theta (-20 and 40 deg descending towards
+    +z), as the 2-D heap above does along x; gravity tilted along x and z
+    at once, (-0.17, -0.97, -0.17), a ridge along z: its flanks across x
+    rest where the normal of a surface level along z makes phi with -g
+    (cone_of_rest: -18.56 and 38.44 deg), and the 10 deg tilt along z,
+    below phi, leaves it level along z.  1 degree: what the gate promises
+    at M = 30 (measured -19.92 and 39.75; -18.75 and 38.56)."""
+    t = math.radians(10.0)
+    (up, down), spread = tilted_ridge(30.0, [0.0, -math.cos(t), -math.sin(t)], along_x=True)
+    assert abs(up + 20.0) <= 1.0 and abs(down - 40.0) <= 1.0, (up, down)
+    assert spread < 0.5, spread
+    g = [-0.17, -0.97, -0.17]
+    expected = cone_of_rest(30.0, _unit(g))
+    (up, down), spread = tilted_ridge(30.0, g, along_x=False)
+    assert abs(up - expected[0]) <= 1.0 and abs(down - expected[1]) <= 1.0, (up, down, expected)
+    assert spread < 0.5, spread
+
+
+def _scene_3d(**physics):
+    return {"domain": {"shape": [8, 8, 8], "M": 10, "boundary_x": "periodic", "boundary_z": "periodic"},
+            "physics": physics, "run": {"steps": 1}}
+
+
+def test_gravity_direction_bad_input_names_the_key_and_range():
+    with pytest.raises(SceneError, match=r"gravity_direction = \[0, -1, 0\] is for 3-D scenes.*gravity_angle"):
+        Simulation(_scene(gravity_direction=[0.0, -1.0, 0.0]))
+    with pytest.raises(SceneError, match=r"gravity_direction.*gy must be < 0"):
+        Simulation(_scene_3d(gravity_direction=[0.2, 0.0, 0.0]))
+    with pytest.raises(SceneError, match=r"gravity_direction.*expected 3 number"):
+        Simulation(_scene_3d(gravity_direction=[0.2, -1.0]))
+    with pytest.raises(SceneError, match=r"gravity_direction.*either gravity_direction"):
+        Simulation(_scene_3d(gravity_direction=[0.2, -1.0, 0.0], gravity_angle=10.0))
+    walls = _scene_3d(gravity_direction=[0.0, -1.0, 0.3])
+    walls["domain"]["boundary_z"] = "wall"
+    with pytest.raises(SceneError, match=r"tilts gravity along z: it needs \[domain\] boundary_z = \"periodic\""):
+        Simulation(walls)
+    walls["physics"]["gravity_direction"] = [0.0, -1.0, 0.0]          # no z component: walls are fine
+    Simulation(walls)
+    with pytest.raises(SceneError, match=r"gravity_angle = 10: .*2-D scenes.*gravity_direction = .*e\.g\. \[-0\.1736, -0\.9848, 0\]"):
+        Simulation(_scene_3d(gravity_angle=10.0))
+
+
+def test_gravity_direction_straight_down_is_the_untilted_scheme_and_check_names_the_tilt():
+    """[0, -1, 0] takes none of the tilt's paths (the bits of a 3-D scene
+    without the key); `hgd-mpi check` names a tilt and the plane normal to g."""
+    from hgd_mpi.config import load_scene
+    from hgd_mpi.mechanisms.void_migration import repose_report
+    column = {"kind": "column", "x": [0.0, 0.5], "y": [0.0, 0.8], "nu": 0.5}
+    a = Simulation(dict(_scene_3d(gravity_direction=[0.0, -2.0, 0.0]), initial=column))
+    b = Simulation(dict(_scene_3d(), initial=column))
+    a.step(40)
+    b.step(40)
+    assert a.gather().tobytes() == b.gather().tobytes()
+    assert a.scene.dt == b.scene.dt
+    assert "gravity_direction" not in repose_report(a.scene)
+    steep = load_scene(_scene_3d(gravity_direction=[-1.0, -1.0, 0.0], repose_angle=30.0, alpha=0.0))
+    text = repose_report(steep)
+    assert "tilted 45 deg from -y" in text and "descends 45 deg towards +x and 0 deg towards +z" in text
+    assert "level surface flows" in text
+    assert steep.slowest_move_rate() == pytest.approx(
+        load_scene(_scene_3d(repose_angle=30.0, alpha=0.0)).slowest_move_rate() * math.cos(math.radians(45.0)))

@@ -188,7 +188,7 @@ def _sideways_moves(scene, cells, substep_id, parity):
     mech = sim.mechanisms["void_migration"]
     mech.lat_threshold[:, 1:] = np.where(mech.lat_threshold[:, 1:] > 0, np.uint64((1 << 32) - 1), np.uint64(0))
     mech._lateral = mech._lateral[:5] + (mech._bulk_rule(),) + mech._lateral[6:]
-    mech._lateral_x = mech._lateral
+    mech._lateral_x = mech._lateral_z = mech._lateral
     sim.set_owned_cells(np.ascontiguousarray(cells))
     for axis in range(3):
         sim._refresh_halo(axis, True, True)
