@@ -80,10 +80,11 @@ def drain_outlets(cells, counts, columns, outlet_of, gids, threshold, class_of_c
 
 
 @numba.njit(cache=True)
-def refill(cells, counts, grains, open_cols, top, owned, offset, local_shape, key0, key1, step, placed):
+def refill(cells, counts, grains, open_cols, top, nx, owned, offset, local_shape, key0, key1, step, placed):
     """Put grains (rows (gid, k, code, outlet), in order) back on top of the
     domain: each into the top open cell of a column drawn uniformly from
-    open_cols (global x indices; top[gx] = the global row of its top open
+    open_cols (global columns c = gz * nx + gx, nx the domain's width,
+    so c = gx in 1-D and 2-D; top[c] = the global row of its top open
     cell) with word 0 of philox4x32(key, counter = (gid mod 2**32, k |
     (gid >> 32) << 16, step, STREAM_OUTLET << 24 | 1 << 16 | outlet)), in
     layer k if it is void, else in the first void layer after k
@@ -92,19 +93,21 @@ def refill(cells, counts, grains, open_cols, top, owned, offset, local_shape, ke
     the next step (and drawn again)."""
     M = cells.shape[3]
     n = np.uint64(open_cols.shape[0])
-    z = owned[0, 0]
     for i in range(grains.shape[0]):
         gid = grains[i, 0]
         k0 = np.int64(grains[i, 1])
         c3 = np.uint64((STREAM_OUTLET << 24) | (1 << 16)) | grains[i, 3]
         w = philox4x32(gid & _MASK32, ((gid >> np.uint64(32)) << np.uint64(16)) | np.uint64(k0),
                        step, c3, key0, key1)
-        gx = open_cols[np.int64((w[0] * n) >> np.uint64(32))]     # uniform over the columns
-        gy = top[gx]
-        lx = gx - offset[2]
+        c = open_cols[np.int64((w[0] * n) >> np.uint64(32))]     # uniform over the columns
+        gy = top[c]
+        lz = c // nx - offset[0]
+        lx = c % nx - offset[2]
         ly = gy - offset[1]
-        if lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]:
+        if (lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]
+                or lz < 0 or lz >= local_shape[0]):
             continue
+        z = lz + owned[0, 0]
         col = cells[z, ly + owned[1, 0], lx + owned[2, 0]]
         for d in range(M):
             k = k0 + d

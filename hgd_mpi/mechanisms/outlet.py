@@ -6,8 +6,8 @@ does not depend on the ranks.  An optional schedule opens and closes it:
 `schedule` = ascending times t_i [s], `states` = "open"/"closed" from each
 t_i to the next; before the first time it is closed.  With refill = true
 the removed grains are put back, with their sizes, on top of the domain:
-each into the top open cell of a column drawn uniformly from the counter
-RNG (a rain over the top), and a grain whose cell is full waits and is
+each into the top open cell of a column (x, or (z, x) in 3-D) drawn
+uniformly from the counter RNG (a rain over the top), and a grain whose cell is full waits and is
 drawn again next step (docs/model.md, "Masks and outlets"): grains in the
 domain plus grains waiting to go back stay constant exactly.
 
@@ -132,9 +132,6 @@ class Outlet(Mechanism):
                                  f"without x or z ranges")
             if out["z"] is not None and scene.ndim != 3:
                 raise SceneError(f"{where} z = {out['z']}: a {scene.ndim}-D domain has no z axis")
-            if out["refill"] and scene.ndim == 3:
-                raise SceneError(f"{where} refill = true is not available in 3-D yet (it rains the grains over "
-                                 f"the x columns of a 2-D domain); use refill = false")
             if (out["x"] is None and not disc) or out["y"] is None:
                 raise SceneError(f"{where} needs both x and y ranges (fractions of the "
                                  f"width and height, e.g. x = [0.4, 0.6], y = [0.0, 0.1])")
@@ -201,19 +198,22 @@ class Outlet(Mechanism):
         self.taken = np.zeros((self.columns.shape[0] * sim.M if self.refills else 0, 4), dtype=np.uint64)
         self.grain_mass = sc.data["kinematics"]["density"] * sc.data["domain"]["cell_size"] ** 3 / sc.M
         if self.refills:
-            # The global row of the top open cell of every column, and the
-            # columns that have one (identical on every rank).
-            top = np.full(nx, ny - 1, dtype=np.int64)
+            # The global row of the top open cell of every column (z, x),
+            # flat as gz * nx + gx, and the columns that have one (identical
+            # on every rank; in 1-D and 2-D nz = 1 and a column is its gx).
+            nz = sc.shape[0]
+            top = np.full((nz, nx), ny - 1, dtype=np.int64)
             if sc.masks:
-                from ..masks import wall_rows
+                from ..masks import wall_cells
                 rows = np.arange(ny)
-                top = np.full(nx, -1, dtype=np.int64)
-                for x0 in range(0, nx, 4096):
-                    gx = np.arange(x0, min(nx, x0 + 4096))
-                    wall = wall_rows(sc.masks, sc.shape, rows, gx)
-                    top[gx] = np.where(~wall, rows[:, None], -1).max(axis=0)
-            self.top = top
-            self.open_cols = np.nonzero(top >= 0)[0].astype(np.int64)
+                top[...] = -1
+                for gz in range(nz):
+                    for x0 in range(0, nx, 4096):
+                        gx = np.arange(x0, min(nx, x0 + 4096))
+                        wall = wall_cells(sc.masks, sc.shape, [gz], rows, gx)[0]
+                        top[gz, gx] = np.where(~wall, rows[:, None], -1).max(axis=0)
+            self.top = top.ravel()
+            self.open_cols = np.nonzero(self.top >= 0)[0].astype(np.int64)
             self.local_shape = np.array(d.local_shape, dtype=np.int64)
 
     def _thresholds(self, step):
@@ -247,8 +247,9 @@ class Outlet(Mechanism):
         if grains.shape[0] == 0:
             return 0
         placed = np.zeros(grains.shape[0], dtype=np.int32)
-        refill(cells, counts, grains, self.open_cols, self.top, self.sim.owned, self.sim.offset,
-               self.local_shape, self.sim.key[0], self.sim.key[1], np.uint64(self.sim.step_index), placed)
+        refill(cells, counts, grains, self.open_cols, self.top, np.int64(self.scene.shape[2]), self.sim.owned,
+               self.sim.offset, self.local_shape, self.sim.key[0], self.sim.key[1], np.uint64(self.sim.step_index),
+               placed)
         placed_here = int(placed.sum())
         d.comm.Allreduce(MPI.IN_PLACE, placed, op=MPI.MAX)
         done = placed.astype(bool)

@@ -20,9 +20,10 @@ progress = false
 """
 
 SCENES = {
-    # A round silo (cylinder mask) with a disc outlet, bidisperse, the
-    # default "surface" stability: gates at the surface and the mask, free
-    # bulk pairs along x and z inside the bed.
+    # A round silo (cylinder mask) with a disc outlet that refills (the
+    # grains rain back over the open columns (z, x), under the box mask
+    # too), bidisperse, the default "surface" stability: gates at the
+    # surface and the mask, free bulk pairs along x and z inside the bed.
     "round_silo": """
 [domain]
 shape = [10, 12, 8]
@@ -51,6 +52,7 @@ z = [0.0, 0.4]
 y = [0.0, 0.05]
 centre = [0.5, 0.5]
 radius = 0.2
+refill = true
 """,
     # A column collapsing in a box periodic along x and z, the gradient gate.
     "periodic_column": """
@@ -113,6 +115,18 @@ RUNS = {"round_silo": [(1, None), (2, None), (3, None), (4, None), (2, "2x1x1"),
         "tilted_chute": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
 
 
+def read_with_outlets(folder):
+    """read_run, and an outlet's grains put back and waiting at each snapshot."""
+    import h5py
+    run = read_run(folder)
+    with h5py.File(folder / "snapshots.h5", "r") as f:
+        if "outlets" in f:
+            n = run["step"].size
+            run.update(refilled=np.asarray(f["outlets/refilled"][:n, 0]),
+                       waiting=np.asarray(f["outlets/waiting"][:n, 0]))
+    return run
+
+
 def grid_lines(ranks, grid, job, names):
     """Each scene of a job ran on the grid it was given."""
     if grid:
@@ -126,7 +140,7 @@ def grid_runs(tmp_path_factory):
     test below compares with round_silo's one-rank run)."""
     tmp = tmp_path_factory.mktemp("three_d")
     files = {name: write_scene(tmp / f"{name}.toml", SCENES[name] + COMMON) for name in SCENES}
-    results = run_scenes_on_grids(files, tmp, RUNS, check=grid_lines)
+    results = run_scenes_on_grids(files, tmp, RUNS, check=grid_lines, read=read_with_outlets)
     return {name: (files[name], results[name]) for name in SCENES}
 
 
@@ -145,8 +159,13 @@ def test_3d_byte_identical_on_any_rank_count_and_grid(name, grid_runs):
     assert np.any(change != change[:1]), "no motion that depends on z"
     if name == "round_silo":
         assert ref["outflow"][-1] > 0
+        # refill: grains in the domain plus those waiting to go back stay
+        # those of the start, exactly; some went back, on every grid
+        assert np.array_equal(ref["grains"] + ref["waiting"], np.full_like(ref["grains"], ref["grains"][0]))
+        assert ref["refilled"].sum() > 0
     for key, res in results.items():
-        for field in ("lattice", "step", "grains", "outflow"):
+        refills = ("refilled", "waiting") if name == "round_silo" else ()
+        for field in ("lattice", "step", "grains", "outflow") + refills:
             assert res[field].dtype == ref[field].dtype
             assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"
 
@@ -164,15 +183,16 @@ def test_a_3d_grid_or_a_3d_key_on_a_2d_scene_is_one_clear_error(tmp_path):
 
 def test_3d_restart_on_another_grid_is_byte_identical(grid_runs, tmp_path):
     """Stopped at step 40 on the grid 1x1x2, restarted on 2x1x2 (4 ranks):
-    the snapshots equal one uninterrupted run on one rank."""
+    the snapshots equal one uninterrupted run on one rank (the grains
+    waiting to go back to the top included)."""
     scene, results = grid_runs["round_silo"]
     out = tmp_path / "out"
     r = mpirun(2, hgd("run", scene, "--output", out, "--grid", "1x1x2", "--stop-after", "40"))
     assert r.returncode == 3 and "stopped at step 40" in r.stdout, r.stderr[-3000:]
     r = mpirun(4, hgd("run", scene, "--output", out, "--grid", "2x1x2", "--restart", out / "checkpoints"))
     assert r.returncode == 0 and "at step 40" in r.stdout, r.stderr[-3000:]
-    ref, res = results[(1, None)], read_run(out)
-    for field in ("lattice", "step", "grains", "outflow"):
+    ref, res = results[(1, None)], read_with_outlets(out)
+    for field in ("lattice", "step", "grains", "outflow", "refilled", "waiting"):
         assert res[field].tobytes() == ref[field].tobytes(), field
 
 
