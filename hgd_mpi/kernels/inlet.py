@@ -61,25 +61,25 @@ def feed_codes(first, n, o, key0, key1, dist, p, out):
 
 
 @numba.njit(cache=True)
-def place(cells, counts, grains, mode, limit, targets, cumulative, rows, owned, offset, local_shape,
+def place(cells, counts, grains, mode, limit, targets, cumulative, rows, nx, owned, offset, local_shape,
           key0, key1, step, placed):
     """Put grains (rows (serial, code, inlet), in order) into the lattice.
 
     For grain i of inlet o = grains[i, 2] the position words choose:
-      REGION  a cell (gy, gx) = targets[o][j], j uniform over the inlet's
+      REGION  a cell (gy, c) = targets[o][j], j uniform over the inlet's
               open cells (targets[o, :n_o], n_o = rows[o, 0]);
-      POUR    a column gx = targets[o, j, 1], j uniform over its columns,
+      POUR    a column c = targets[o, j, 1], j uniform over its columns,
               and its row targets[o, j, 0] (the top open cell);
       CHARGE  a column j by inverting cumulative[o] (a Gaussian's weights
               per column), its row rows[o, 1 + j] (the cell on the free
               surface this step, < 0 when the column has no room);
-    and a layer k0 uniform over the M layers: the grain goes into layer k0
+    (a column c is the global gz * nx + gx: c = gx in 1-D and 2-D) and a
+    layer k0 uniform over the M layers: the grain goes into layer k0
     if it is void, else the first void layer after k0 (cyclically).  Only
     cells this rank owns are written; placed[i] = 1 for a grain put in
     here.  A grain whose cell holds limit[o] grains (M; a charge: the cap)
     stays out: it waits, and is drawn again next step."""
     M = cells.shape[3]
-    z = owned[0, 0]
     for i in range(grains.shape[0]):
         serial = grains[i, 0]
         o = np.int64(grains[i, 2])
@@ -92,19 +92,22 @@ def place(cells, counts, grains, mode, limit, targets, cumulative, rows, owned, 
             if j >= n_o:
                 j = n_o - 1
             gy = rows[o, 1 + j]
-            gx = targets[o, j, 1]
+            c = targets[o, j, 1]
         else:
             j = np.int64((w[0] * np.uint64(n_o)) >> np.uint64(32))
             gy = targets[o, j, 0]
-            gx = targets[o, j, 1]
+            c = targets[o, j, 1]
         if gy < 0:
             continue
         ly = gy - offset[1]
-        lx = gx - offset[2]
-        if lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]:
+        lx = c % nx - offset[2]
+        z = c // nx - offset[0]
+        if (lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]
+                or z < 0 or z >= local_shape[0]):
             continue
         ly += owned[1, 0]
         lx += owned[2, 0]
+        z += owned[0, 0]
         if counts[z, ly, lx] >= limit[o]:
             continue
         col = cells[z, ly, lx]
@@ -124,9 +127,9 @@ BLOCKED_ROW = 2**40      # larger than any row, so it wins the MAX: "no room"
 
 
 @numba.njit(cache=True)
-def surface_rows(counts, cap, wall, columns, y_lo, y_hi, owned, offset, local_shape, out):
+def surface_rows(counts, cap, wall, columns, nx, y_lo, y_hi, owned, offset, local_shape, out):
     """The cell a charge puts a grain into, for each listed global column
-    (this rank's part of it; an allreduce MAX over the ranks gives the
+    (c = gz * nx + gx; this rank's part of it; an allreduce MAX over the ranks gives the
     answer).  Scanning the column from row y_hi - 1 down to y_lo (the
     inlet's rows), the first cell that is masked or holds a grain is the
     surface: the grain goes into it when it is open and holds fewer than
@@ -135,12 +138,13 @@ def surface_rows(counts, cap, wall, columns, y_lo, y_hi, owned, offset, local_sh
     that row; BLOCKED (a full or masked top, no room inside the rows) when
     it lies at y_hi or above; -1 where this rank saw nothing (the grain then
     goes to the lowest open row, which the caller knows)."""
-    z = owned[0, 0]
     for c in range(columns.shape[0]):
         out[c] = -1
-        lx = columns[c] - offset[2]
-        if lx < 0 or lx >= local_shape[2]:
+        lx = columns[c] % nx - offset[2]
+        lz = columns[c] // nx - offset[0]
+        if lx < 0 or lx >= local_shape[2] or lz < 0 or lz >= local_shape[0]:
             continue
+        z = lz + owned[0, 0]
         top = min(y_hi, offset[1] + local_shape[1]) - 1
         bottom = max(y_lo, offset[1])
         for gy in range(top, bottom - 1, -1):

@@ -3,7 +3,8 @@ into the domain at a mass rate, with sizes drawn from a feed distribution
 (any of the [grains] distributions; the scene's [grains] by default).
 
 Each table has a box (x, y: fractions of the width and height, as an
-outlet's) and a placement mode:
+outlet's; in 3-D also z, the whole depth by default) and a placement mode
+(in 3-D a column is a (z, x) column, numbered gz * nx + gx):
 
     region  each grain goes into a cell of the box drawn uniformly among its
             open (unmasked) cells: the box fills where it has voids;
@@ -12,7 +13,8 @@ outlet's) and a placement mode:
             cell inside y and falls from there;
     charge  a Gaussian spread over the free surface: a column drawn with the
             weight of a normal law (centre, width: fractions of the width)
-            over the box's columns, the grain lands on that column's free
+            over the box's columns (in 3-D times one along z about
+            centre_z, with the same standard deviation in cells), the grain lands on that column's free
             surface inside y (the highest cell holding a grain while it holds
             fewer than the cap ceil(nu_cs M), else the void above it; the
             cell above a masked one).
@@ -21,7 +23,7 @@ Inside the chosen cell the grain takes a layer k drawn uniformly, or the
 first void layer after it.  A grain whose cell is full waits and is drawn
 again the next step.
 
-Rate: mass_rate [kg/s] (per cell of depth, as the outflow's W) is
+Rate: mass_rate [kg/s] (per cell of depth in 2-D, as the outflow's W; all of it in 3-D) is
 R = mass_rate / m_g grains per second, m_g = rho_s dx^3 / M the mass of one
 grain (one solid microstructural cell).  By the end of step n an inlet has
 made N(n) = floor(R T_open((n + 1) dt)) grains, T_open(t) the time it has
@@ -80,6 +82,13 @@ def inlet_cells(scene, inlet):
     return cells_in(inlet["y"], ny), cells_in(inlet["x"], nx)
 
 
+def inlet_z_cells(scene, inlet):
+    """(z first, stop) of an inlet's global cells: its z range in 3-D (the
+    whole depth by default), (0, 1) in 1-D and 2-D."""
+    nz = scene.shape[0]
+    return cells_in(inlet["z"], nz) if inlet.get("z") is not None else (0, nz)
+
+
 def open_time(inlet, t):
     """Seconds the inlet has been open in [0, t] (its schedule)."""
     times = inlet["schedule"]
@@ -113,29 +122,43 @@ def _where(scene, n):
             else f"{scene.source}: [[inlet]] table {n + 1}")
 
 
-def _open_rows(scene, rows, gx):
-    """(len(rows), len(gx)) bools: open (unmasked) cells."""
+def _open_cells(scene, gz, rows, gx):
+    """(len(gz), len(rows), len(gx)) bools: open (unmasked) cells."""
     if not scene.masks:
-        return np.ones((len(rows), len(gx)), dtype=bool)
-    from ..masks import wall_rows
-    return ~wall_rows(scene.masks, scene.shape, np.asarray(rows), np.asarray(gx))
+        return np.ones((len(gz), len(rows), len(gx)), dtype=bool)
+    from ..masks import wall_cells
+    return ~wall_cells(scene.masks, scene.shape, np.asarray(gz), np.asarray(rows), np.asarray(gx))
 
 
 def _normal_cdf(x):
     return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
 
 
+def _cell_weights(first, stop, n_cells, centre, width):
+    """The normal law's mass (centre and standard deviation in fractions
+    of the axis's n_cells) over each cell [g, g + 1) of first .. stop - 1."""
+    return np.array([_normal_cdf(((g + 1) / n_cells - centre) / width) - _normal_cdf((g / n_cells - centre) / width)
+                     for g in range(first, stop)])
+
+
 def targets_of(scene, inlet):
     """(targets (n, 2) int64 of (row, column), weights (n,) or None): the
     open cells of a region; per column with an open cell inside y its top
     open row (pour); per column whose top cell inside y is open its lowest
-    open row and the normal law's weight (charge)."""
+    open row and the normal law's weight (charge).  A column is its global
+    index c = gz * nx + gx (c = gx in 1-D and 2-D), in the order of (gz, gx)."""
     (y0, y1), (x0, x1) = inlet_cells(scene, inlet)
-    rows, cols = np.arange(y0, y1), np.arange(x0, x1)
-    opened = _open_rows(scene, rows, cols)
+    z0, z1 = inlet_z_cells(scene, inlet)
+    nx = scene.shape[2]
+    rows = np.arange(y0, y1)
+    # (z, x) columns of the box, flat, and the open cells (z, y, x) -> (y, column).
+    cols = (np.arange(z0, z1)[:, None] * nx + np.arange(x0, x1)[None, :]).ravel()
+    opened = _open_cells(scene, np.arange(z0, z1), rows, np.arange(x0, x1))
+    opened = opened.transpose(1, 0, 2).reshape(rows.size, cols.size)
     if inlet["mode"] == "region":
-        iy, ix = np.nonzero(opened)
-        return np.stack([rows[iy], cols[ix]], axis=1).astype(np.int64), None
+        # In (gz, gy, gx) order, as the 2-D (gy, gx).
+        iz, iy, ix = np.nonzero(opened.reshape(rows.size, z1 - z0, x1 - x0).transpose(1, 0, 2))
+        return np.stack([rows[iy], cols[iz * (x1 - x0) + ix]], axis=1).astype(np.int64), None
     if inlet["mode"] == "pour":
         has = opened.any(axis=0)
         top = rows[::-1][np.argmax(opened[::-1], axis=0)]
@@ -143,12 +166,14 @@ def targets_of(scene, inlet):
     # A charge falls from above: only columns whose top cell inside y is open.
     has = opened[-1]
     lowest = rows[np.argmax(opened, axis=0)]
-    nx = scene.shape[2]
     centre = inlet["centre"] if inlet["centre"] is not None else 0.5 * (inlet["x"][0] + inlet["x"][1])
-    width = inlet["width"]
-    weights = np.array([_normal_cdf(((gx + 1) / nx - centre) / width) - _normal_cdf((gx / nx - centre) / width)
-                        for gx in cols[has]])
-    return np.stack([lowest[has], cols[has]], axis=1).astype(np.int64), weights
+    weights = _cell_weights(x0, x1, nx, centre, inlet["width"])[None, :]
+    if scene.ndim == 3:
+        # Round: the same standard deviation in cells along z as along x.
+        nz = scene.shape[0]
+        centre_z = inlet["centre_z"] if inlet["centre_z"] is not None else 0.5 * (z0 + z1) / nz
+        weights = _cell_weights(z0, z1, nz, centre_z, inlet["width"] * nx / nz)[:, None] * weights
+    return np.stack([lowest[has], cols[has]], axis=1).astype(np.int64), weights.ravel()[has]
 
 
 class Inlet(Mechanism):
@@ -164,12 +189,18 @@ class Inlet(Mechanism):
         "y": Key("range", [0.0, 1.0], "fraction of height", "the box's y range (region: its rows; pour: "
                  "grains enter the top open cell inside it; charge: the surface is looked for inside it)",
                  length=(2,), **FRACTION),
-        "mass_rate": Key("float", None, "kg/s", "feed rate while open, per cell of depth (grains per second "
-                         "= mass_rate / (rho_s cell_size^3 / M))", lo=0.0, lo_open=True, hi=1e12, required=True),
+        "mass_rate": Key("float", None, "kg/s", "feed rate while open, per cell of depth in 2-D, in all in 3-D "
+                         "(grains per second = mass_rate / (rho_s cell_size^3 / M))", lo=0.0, lo_open=True,
+                         hi=1e12, required=True),
         "grains": Key("grains", None, "", "the feed's size distribution: a table of [grains] keys "
                       "(distribution, sizes, fractions, ...)", default_text="the scene's [grains]"),
         "centre": Key("float", None, "fraction of width", "charge: centre of the Gaussian spread",
                       default_text="the middle of x", **FRACTION),
+        "z": Key("range", None, "fraction of depth", "3-D: the box's z range", length=(2,),
+                 default_text="the whole depth", **FRACTION),
+        "centre_z": Key("float", None, "fraction of depth", "3-D charge: the Gaussian's centre along z (its "
+                        "standard deviation is `width` along z too, in cells of the width: a round spread)",
+                        default_text="the middle of z", **FRACTION),
         "width": Key("float", None, "fraction of width", "charge: standard deviation of the Gaussian spread",
                      lo=0.0, lo_open=True, hi=10.0, default_text="required with charge"),
         "schedule": Key("list", [], "s", "times at which the inlet takes the next of `states` "
@@ -190,10 +221,9 @@ class Inlet(Mechanism):
         from ..config import _check_grains, size_range
         for n, inlet in enumerate(scene.data["inlet"]):
             where = _where(scene, n)
-            if scene.shape[0] > 1:
-                # The targets are (y, x) cells of one plane: not yet built along z.
-                raise SceneError(f"{where}: inlets are not available in 3-D yet (a 2-D or 1-D scene, "
-                                 f"shape = [nx, ny])")
+            for key in ("z", "centre_z"):
+                if inlet[key] is not None and scene.ndim != 3:
+                    raise SceneError(f"{where} {key} = {inlet[key]}: a {scene.ndim}-D domain has no z axis")
             if inlet["grains"] is None:
                 inlet["grains"] = dict(scene.data["grains"])
             else:
@@ -205,11 +235,14 @@ class Inlet(Mechanism):
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']} contains no cell centre "
                                  f"(a point pour needs an x range holding one cell centre, e.g. "
                                  f"[{(c + 0.1) / nx:.4g}, {(c + 0.9) / nx:.4g}] for column {c})")
-            opened = _open_rows(scene, np.arange(y0, y1), np.arange(x0, x1))
+            z0, z1 = inlet_z_cells(scene, inlet)
+            if z0 >= z1:
+                raise SceneError(f"{where} z = {inlet['z']} contains no cell centre")
+            opened = _open_cells(scene, np.arange(z0, z1), np.arange(y0, y1), np.arange(x0, x1))
             if not opened.any():
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']}: every cell of the inlet is "
                                  f"masked ([[mask]]), so no grain can enter")
-            if inlet["mode"] == "charge" and not opened[-1].any():
+            if inlet["mode"] == "charge" and not opened[:, -1].any():
                 raise SceneError(f"{where} x = {inlet['x']}, y = {inlet['y']}: the top cell of every column "
                                  f"is masked ([[mask]]), so a charge from above reaches no surface")
             if len(inlet["schedule"]) != len(inlet["states"]):
@@ -225,8 +258,11 @@ class Inlet(Mechanism):
                 c = inlet["centre"]
                 if c is not None and not inlet["x"][0] <= c <= inlet["x"][1]:
                     raise SceneError(f"{where} centre = {c}: must lie in x = {inlet['x']}")
+                c = inlet["centre_z"]
+                if c is not None and inlet["z"] is not None and not inlet["z"][0] <= c <= inlet["z"][1]:
+                    raise SceneError(f"{where} centre_z = {c}: must lie in z = {inlet['z']}")
             else:
-                for key in ("centre", "width"):
+                for key in ("centre", "width", "centre_z"):
                     if inlet[key] is not None:
                         raise SceneError(f"{where} {key} is only used with mode = \"charge\" "
                                          f"(mode = \"{inlet['mode']}\")")
@@ -266,6 +302,7 @@ class Inlet(Mechanism):
         self.capacity = self.rows[:, 0] * self.limit
         self.charges = [o for o in range(n_in) if self.mode[o] == CHARGE]
         self.y_range = [inlet_cells(sc, inlet)[0] for inlet in self.inlets]
+        self.nx = np.int64(sc.shape[2])             # a target column is gz * nx + gx
         self.edges = class_edges(sc)
         self.class_of_code = np.clip(np.searchsorted(self.edges, size_codes.size_table(), side="right") - 1,
                                      0, len(self.edges) - 2).astype(np.int64)
@@ -319,7 +356,7 @@ class Inlet(Mechanism):
             out = np.empty(n, dtype=np.int64)
             y0, y1 = self.y_range[o]
             surface_rows(sim.counts, np.int32(self.cap), sim.wall if sim.wall is not None else NO_WALL,
-                         np.ascontiguousarray(self.targets[o, :n, 1]), y0, y1, sim.owned, sim.offset,
+                         np.ascontiguousarray(self.targets[o, :n, 1]), self.nx, y0, y1, sim.owned, sim.offset,
                          self._local_shape(), out)
             found.append(out)
         found = np.concatenate(found)
@@ -343,8 +380,8 @@ class Inlet(Mechanism):
         self._charge_rows(grains)
         placed = np.zeros(grains.shape[0], dtype=np.int32)
         cells, counts = sim.block[:2]
-        place(cells, counts, grains, self.mode, self.limit, self.targets, self.cumulative, self.rows, sim.owned, sim.offset,
-              self._local_shape(), sim.key[0], sim.key[1], np.uint64(step), placed)
+        place(cells, counts, grains, self.mode, self.limit, self.targets, self.cumulative, self.rows, self.nx, sim.owned,
+              sim.offset, self._local_shape(), sim.key[0], sim.key[1], np.uint64(step), placed)
         here = int(placed.sum())
         sim.decomp.comm.Allreduce(MPI.IN_PLACE, placed, op=MPI.MAX)
         done = placed.astype(bool)
@@ -378,9 +415,12 @@ class Inlet(Mechanism):
                 "rate": ((n_in,), np.float64), "made": ((n_in,), np.int64), "waiting": ((n_in,), np.int64)}
 
     def snapshot_attrs(self):
-        return {"class_edges": self.edges, "grain_mass": self.grain_mass,
-                "x": np.array([i["x"] for i in self.inlets]), "y": np.array([i["y"] for i in self.inlets]),
-                "mode": ",".join(i["mode"] for i in self.inlets)}
+        attrs = {"class_edges": self.edges, "grain_mass": self.grain_mass,
+                 "x": np.array([i["x"] for i in self.inlets]), "y": np.array([i["y"] for i in self.inlets]),
+                 "mode": ",".join(i["mode"] for i in self.inlets)}
+        if self.scene.ndim == 3:
+            attrs["z"] = np.array([i["z"] if i["z"] is not None else [0.0, 1.0] for i in self.inlets])
+        return attrs
 
     def snapshot_values(self):
         total = self.by_class.copy()

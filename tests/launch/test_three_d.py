@@ -106,24 +106,81 @@ nu = 0.6
 y = [0.4, 0.7]
 nu = 0.45
 """,
+    # Inlets of the three modes with z ranges (a round charge off the
+    # middle), a mask, a refilling outlet and one that does not: grains
+    # enter on every rank of every grid.
+    "fed_box": """
+[domain]
+shape = [10, 12, 8]
+M = 16
+[physics]
+nu_cs = 0.6
+alpha = 2.0
+[grains]
+distribution = "bidisperse"
+sizes = [0.001, 0.002]
+[initial]
+kind = "column"
+x = [0.0, 1.0]
+y = [0.0, 0.25]
+nu = 0.8
+[[mask]]
+kind = "box"
+x = [0.6, 0.8]
+y = [0.5, 0.6]
+z = [0.0, 0.5]
+[[inlet]]
+mode = "region"
+x = [0.0, 0.5]
+y = [0.3, 0.5]
+z = [0.25, 1.0]
+mass_rate = 0.15
+[[inlet]]
+mode = "charge"
+x = [0.2, 1.0]
+centre = 0.6
+centre_z = 0.3
+width = 0.15
+mass_rate = 0.15
+[[inlet]]
+mode = "pour"
+x = [0.05, 0.15]
+z = [0.4, 0.6]
+mass_rate = 0.02
+[[outlet]]
+x = [0.7, 1.0]
+y = [0.0, 0.1]
+z = [0.5, 1.0]
+refill = true
+[[outlet]]
+x = [0.0, 0.2]
+y = [0.0, 0.1]
+""",
 }
 
 RUNS = {"round_silo": [(1, None), (2, None), (3, None), (4, None), (2, "2x1x1"), (2, "1x1x2"), (4, "1x2x2"),
                         (4, "2x1x2")],
         # wraps along x and z across ranks; the 3-D gate reads edge and corner halos (1x2x2, 2x1x2)
         "periodic_column": [(1, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")],
-        "tilted_chute": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
+        "tilted_chute": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")],
+        "fed_box": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
 
 
 def read_with_outlets(folder):
-    """read_run, and an outlet's grains put back and waiting at each snapshot."""
+    """read_run, the first outlet's grains put back and waiting at each
+    snapshot, and all grains delivered by the inlets and removed by the
+    outlets in each interval."""
     import h5py
     run = read_run(folder)
     with h5py.File(folder / "snapshots.h5", "r") as f:
+        n = run["step"].size
         if "outlets" in f:
-            n = run["step"].size
             run.update(refilled=np.asarray(f["outlets/refilled"][:n, 0]),
-                       waiting=np.asarray(f["outlets/waiting"][:n, 0]))
+                       waiting=np.asarray(f["outlets/waiting"][:n, 0]),
+                       removed=np.asarray(f["outlets/grains"][:n]).sum(axis=(1, 2)),
+                       all_refilled=np.asarray(f["outlets/refilled"][:n]).sum(axis=1))
+        if "inlets" in f:
+            run["delivered"] = np.asarray(f["inlets/grains"][:n]).sum(axis=(1, 2))
     return run
 
 
@@ -163,8 +220,13 @@ def test_3d_byte_identical_on_any_rank_count_and_grid(name, grid_runs):
         # those of the start, exactly; some went back, on every grid
         assert np.array_equal(ref["grains"] + ref["waiting"], np.full_like(ref["grains"], ref["grains"][0]))
         assert ref["refilled"].sum() > 0
+    if name == "fed_box":
+        # initial + in - out + put back = inside, exactly, at every snapshot
+        inflow, outflow, back = (np.cumsum(ref[k]) for k in ("delivered", "removed", "all_refilled"))
+        assert inflow[-1] > 0 and outflow[-1] > 0 and back[-1] > 0
+        assert np.array_equal(ref["grains"], ref["grains"][0] + inflow - outflow + back)
     for key, res in results.items():
-        refills = ("refilled", "waiting") if name == "round_silo" else ()
+        refills = tuple(k for k in ("refilled", "waiting", "delivered") if k in ref)
         for field in ("lattice", "step", "grains", "outflow") + refills:
             assert res[field].dtype == ref[field].dtype
             assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"

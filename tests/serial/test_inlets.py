@@ -4,6 +4,7 @@ grains where docs/model.md says, the schedule's open time, bad input gives
 one clear message naming the key, and a scene without an inlet runs no
 inlet."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -180,8 +181,72 @@ def test_an_inlet_inside_a_mask_is_an_error():
             load_scene(scene([inlet]))
 
 
-def test_an_inlet_in_a_3d_scene_is_an_error():
-    data = scene([{"mode": "pour", "x": [0.4, 0.6], "mass_rate": 0.1}])
-    data["domain"]["shape"] = list(data["domain"]["shape"]) + [6]
-    with pytest.raises(SceneError, match=r"\[\[inlet\]\] table 1: inlets are not available in 3-D"):
-        load_scene(data)
+def scene_3d(inlet, nz=12, **sections):
+    """scene() with a z axis of nz cells: 20 x 16 x nz."""
+    data = scene(inlet, **sections)
+    data["domain"]["shape"] = [20, 16, nz]
+    return data
+
+
+def test_in_3d_each_mode_puts_grains_in_its_box_along_z_too():
+    """3-D: a region fills only the cells of its (x, y, z) box; a pour
+    enters the top open cell of each of its (z, x) columns (a roof over
+    some of them); a charge spreads round: about (centre, centre_z), with
+    the same standard deviation along z as along x in cells.  Every
+    delivered grain is in the domain."""
+    mask = [{"kind": "box", "x": [0.5, 0.6], "y": [0.8, 1.0], "z": [0.0, 0.5]}]   # roofs x 10-11, z 0-5 from row 13
+    data = scene_3d([{"mode": "region", "x": [0.1, 0.3], "y": [0.0, 0.25], "z": [0.5, 0.75], "mass_rate": 0.2},
+                     {"mode": "pour", "x": [0.45, 0.6], "z": [0.25, 0.75], "mass_rate": 0.05}], mask=mask)
+    sim = Simulation(data, comm=MPI.COMM_SELF)
+    sim.step(5)
+    counts = (sim.gather(root=0) != 0).sum(axis=-1)                 # (nz, ny, nx)
+    inlet = sim.mechanisms["inlet"]
+    assert counts.sum() == inlet.delivered().sum() == sim.total_grains() and inlet.delivered().min() > 0
+    region = counts[:, :, :9]
+    zs, ys, xs = np.nonzero(region)
+    assert set(zs) <= set(range(6, 9)) and set(ys) <= set(range(0, 4)) and set(xs) <= set(range(2, 6))
+    assert len(set(zs)) == 3                                         # spread over the box's z range
+    poured = counts[:, :, 9:]
+    zs, ys, xs = np.nonzero(poured)
+    roofed = lambda z, x: x + 9 in (10, 11) and z < 6
+    assert set(zs) <= set(range(3, 9)) and set(xs + 9) <= {9, 10, 11}
+    assert all(y == (12 if roofed(z, x) else 15) for z, y, x in zip(zs, ys, xs))
+    assert any(roofed(z, x) for z, x in zip(zs, xs)) and not all(roofed(z, x) for z, x in zip(zs, xs))
+
+
+def test_in_3d_a_charge_spreads_round_about_its_centre():
+    """A charge over the whole top of a 40 x 8 x 40 box (width 0.1: 4 cells
+    along x and along z), centre 0.5 and centre_z 0.3, void migration off:
+    the landed grains' mean column lies within 4 standard errors of (20,
+    12) cells along each axis, and their standard deviations along x and
+    z within 10 % of 4 cells each (thousands of grains: a standard error
+    of the standard deviation about 1.5 %; the cells' discreteness adds
+    1/12 of a cell squared)."""
+    data = scene([{"mode": "charge", "x": [0.0, 1.0], "centre": 0.5, "centre_z": 0.3, "width": 0.1,
+                   "mass_rate": 1.0}], domain={"shape": [40, 8, 40], "M": 20})
+    sim = Simulation(data, comm=MPI.COMM_SELF)
+    sim.step(60)
+    counts = (sim.gather(root=0) != 0).sum(axis=(1, 3)).astype(np.float64)   # (nz, nx)
+    n = counts.sum()
+    assert n == sim.mechanisms["inlet"].delivered()[0] > 2000
+    x = np.arange(40) + 0.5                                           # cell centres, along x or z
+    for along, centre, weights in (("x", 20.0, counts.sum(axis=0)), ("z", 12.0, counts.sum(axis=1))):
+        mean = (weights * x).sum() / n
+        sd = math.sqrt((weights * (x - mean) ** 2).sum() / n)
+        assert abs(mean - centre) < 4 * sd / math.sqrt(n), (along, mean)
+        assert abs(math.sqrt(sd ** 2 - 1 / 12) - 4.0) < 0.4, (along, sd)
+
+
+def test_3d_inlet_keys_on_a_2d_scene_or_outside_their_box_are_errors():
+    for change, words in (({"z": [0.2, 0.4]}, "z = [0.2, 0.4]: a 2-D domain has no z axis"),
+                          ({"mode": "charge", "width": 0.1, "centre_z": 0.5}, "centre_z = 0.5: a 2-D domain")):
+        inlet = dict({"mode": "pour", "x": [0.4, 0.6], "mass_rate": 0.1}, **change)
+        with pytest.raises(SceneError, match=re.escape(words)):
+            load_scene(scene([inlet]))
+    for change, words in (({"centre_z": 0.5}, "centre_z is only used with mode = \"charge\""),
+                          ({"mode": "charge", "width": 0.1, "z": [0.0, 0.4], "centre_z": 0.5},
+                           "centre_z = 0.5: must lie in z = [0.0, 0.4]"),
+                          ({"z": [0.5, 0.52]}, "z = [0.5, 0.52] contains no cell centre")):
+        inlet = dict({"mode": "pour", "x": [0.4, 0.6], "mass_rate": 0.1}, **change)
+        with pytest.raises(SceneError, match=re.escape(words)):
+            load_scene(scene_3d([inlet]))
