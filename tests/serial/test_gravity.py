@@ -359,7 +359,7 @@ def cone_of_rest(phi, a):
     return sorted(math.degrees(math.atan(t)) for t in roots.real)
 
 
-def tilted_ridge(phi, g, along_x, n=80, ny=28, width=4):
+def tilted_ridge(phi, g, along_x, n=80, ny=28, width=2):
     """A ridge 20 cells wide, 22 high and `width` cells long, uniform along
     its length (along x with along_x, else along z), in a domain periodic
     along x and z, run until rest; flank_slopes across it (mass heights
@@ -390,7 +390,7 @@ def test_a_3d_ridge_in_tilted_gravity_rests_within_phi_of_the_plane_normal_to_g(
     rest where the normal of a surface level along z makes phi with -g
     (cone_of_rest: -18.56 and 38.44 deg), and the 10 deg tilt along z,
     below phi, leaves it level along z.  1 degree: what the gate promises
-    at M = 30 (measured -19.92 and 39.75; -18.75 and 38.56)."""
+    at M = 30 (measured -19.86 and 39.79; -18.77 and 38.59)."""
     t = math.radians(10.0)
     (up, down), spread = tilted_ridge(30.0, [0.0, -math.cos(t), -math.sin(t)], along_x=True)
     assert abs(up + 20.0) <= 1.0 and abs(down - 40.0) <= 1.0, (up, down)
