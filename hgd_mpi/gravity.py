@@ -81,6 +81,8 @@ def drift_vector(scene):
     if g is None:
         s, c = components(scene)
         return s, c, 0.0
+    largest = max(abs(v) for v in g)                # > 0: gy < 0 (check); scaled first, so
+    g = [v / largest for v in g]                    # that tiny components do not underflow
     norm = math.sqrt(sum(v * v for v in g))
     return tuple(-v / norm + 0.0 for v in g)        # + 0.0: no -0 where g has a 0
 

@@ -432,12 +432,13 @@ def test_gravity_direction_straight_down_is_the_untilted_scheme_and_check_names_
     from hgd_mpi.config import load_scene
     from hgd_mpi.mechanisms.void_migration import repose_report
     column = {"kind": "column", "x": [0.0, 0.5], "y": [0.0, 0.8], "nu": 0.5}
-    a = Simulation(dict(_scene_3d(gravity_direction=[0.0, -2.0, 0.0]), initial=column))
     b = Simulation(dict(_scene_3d(), initial=column))
-    a.step(40)
     b.step(40)
-    assert a.gather().tobytes() == b.gather().tobytes()
-    assert a.scene.dt == b.scene.dt
+    for length in (2.0, 1e-300):                     # any length (a tiny one does not underflow)
+        a = Simulation(dict(_scene_3d(gravity_direction=[0.0, -length, 0.0]), initial=column))
+        a.step(40)
+        assert a.gather().tobytes() == b.gather().tobytes()
+        assert a.scene.dt == b.scene.dt
     assert "gravity_direction" not in repose_report(a.scene)
     steep = load_scene(_scene_3d(gravity_direction=[-1.0, -1.0, 0.0], repose_angle=30.0, alpha=0.0))
     text = repose_report(steep)
