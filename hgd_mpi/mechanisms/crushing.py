@@ -89,6 +89,9 @@ class Crushing(Mechanism):
         if cr["fragments"] == "uniform" and not cr["fragment_min"] <= cr["fragment_max"]:
             raise SceneError(f"{where} fragment_min = {cr['fragment_min']} must not exceed "
                              f"fragment_max = {cr['fragment_max']}")
+        if cr["stress"] == "field" and scene.ndim == 3:
+            raise SceneError(f"{where} stress = \"field\" is 2-D only (the loads are per cell of the x-y "
+                             f"plane); in 3-D use stress = \"lithostatic\" or \"prescribed\"")
         if cr["stress"] == "field" and not scene.runs("stress"):
             raise SceneError(f"{where} stress = \"field\" reads the stress field: add a [stress] section "
                              f"(model = \"lithostatic\", \"janssen\" or \"propagation\")")

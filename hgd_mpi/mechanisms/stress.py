@@ -70,9 +70,10 @@ class Stress(Mechanism):
         where = f"{scene.source}: [stress]"
         st = scene.data["stress"]
         model = st["model"]
-        if scene.ndim == 3:
-            raise SceneError(f"{where} the stress field is 2-D only (it works on the x-y plane); a 3-D scene "
-                             f"([domain] shape = [nx, ny, nz]) cannot have a [stress] section yet")
+        if scene.ndim == 3 and model != "lithostatic":
+            raise SceneError(f"{where} model = \"{model}\" is 2-D only (it carries stress to the side walls "
+                             f"in the x-y plane); a 3-D scene ([domain] shape = [nx, ny, nz]) has model = "
+                             f"\"lithostatic\" only")
         if model != "lithostatic" and scene.ndim < 2:
             raise SceneError(f"{where} model = \"{model}\" needs a 2-D scene ([domain] shape = [nx, ny]): "
                              f"it carries stress to the side walls; a 1-D column has model = \"lithostatic\" only")
@@ -123,9 +124,19 @@ class Stress(Mechanism):
         self.field = None
 
     def _owned_counts(self):
-        """The solid counts of the owned block as (rows bottom to top, columns)."""
+        """The solid counts of the owned block as (rows bottom to top,
+        columns): the (z, x) columns side by side, z-major (in 1-D and 2-D
+        the x columns)."""
         d = self.sim.decomp
-        return self.sim.counts[d.owned_slices()][0]
+        counts = self.sim.counts[d.owned_slices()]
+        if counts.shape[0] == 1:
+            return counts[0]
+        return counts.transpose(1, 0, 2).reshape(counts.shape[1], -1)
+
+    def _as_block(self, field):
+        """(rows, columns) of _owned_counts back to the block's (z, y, x)."""
+        nz, _, nx = self.sim.decomp.local_shape
+        return np.ascontiguousarray(field.reshape(field.shape[0], nz, nx).transpose(1, 0, 2))
 
     def _from_blocks_above(self, counts):
         """(grains above this block in each of its columns, the global index
@@ -166,9 +177,9 @@ class Stress(Mechanism):
         return sigma_yy[:, mine], sigma_xy[:, mine], sigma_xx[:, mine]
 
     def compute(self):
-        """The field of the current lattice (collective): {name: (1, rows,
-        columns) float64 of the owned block} for sigma_yy, sigma_xx,
-        sigma_xy [Pa]."""
+        """The field of the current lattice (collective): {name: (nz, rows,
+        columns) float64 of the owned block (nz = 1 in 1-D and 2-D)} for
+        sigma_yy, sigma_xx, sigma_xy [Pa]."""
         counts = self._owned_counts()
         if self.model == "propagation":
             sigma_yy, sigma_xy, sigma_xx = self._propagate(counts)
@@ -182,7 +193,8 @@ class Stress(Mechanism):
                                                     self.weight, self.dy, self.width, self.mu_w, self.K,
                                                     self.x_centres)
             sigma_xx = self.K * sigma_yy
-        return {"sigma_yy": sigma_yy[None], "sigma_xx": sigma_xx[None], "sigma_xy": sigma_xy[None]}
+        return {"sigma_yy": self._as_block(sigma_yy), "sigma_xx": self._as_block(sigma_xx),
+                "sigma_xy": self._as_block(sigma_xy)}
 
     def shared_field(self, name):
         """The held field (computed now if none is held yet)."""
@@ -200,12 +212,19 @@ class Stress(Mechanism):
         unbroken run reads."""
         if self.every == 1 or self.field is None:
             return {}
+        if self.scene.ndim == 3:
+            return {"held_" + name: self.sim.decomp.gather_whole(local, np.float64)
+                    for name, local in self.field.items()}
         return {"held_" + name: self.sim.decomp.gather_whole(local[0], np.float64, first_axis=1)
                 for name, local in self.field.items()}
 
     def load_state(self, state):
         held = {key[len("held_"):]: value for key, value in state.items() if key.startswith("held_")}
-        if held:
+        if held and self.scene.ndim == 3:
+            mine = self.sim.decomp.global_slices()
+            self.field = {name: np.ascontiguousarray(np.asarray(value, dtype=np.float64)[mine])
+                          for name, value in held.items()}
+        elif held:
             mine = self.sim.decomp.global_slices()[1:]
             self.field = {name: np.ascontiguousarray(np.asarray(value, dtype=np.float64)[mine])[None]
                           for name, value in held.items()}

@@ -23,15 +23,22 @@ SCENES = {
     # A round silo (cylinder mask) with a disc outlet that refills (the
     # grains rain back over the open columns (z, x), under the box mask
     # too), bidisperse, the default "surface" stability: gates at the
-    # surface and the mask, free bulk pairs along x and z inside the bed.
+    # surface and the mask, free bulk pairs along x and z inside the bed;
+    # each cell's cap from the lithostatic stress of its own column
+    # (nu_cs_law = "critical_state"), the field held for 3 steps, so the
+    # restart at step 40 below reads the field of step 39 from the checkpoint.
     "round_silo": """
 [domain]
 shape = [10, 12, 8]
 M = 16
 [physics]
 nu_cs = 0.5
+nu_cs_law = "critical_state"
+nu_cs_lambda = 2.0
 repose_angle = 30.0
 alpha = 4.0
+[stress]
+every = 3
 [grains]
 distribution = "bidisperse"
 sizes = [0.001, 0.002]

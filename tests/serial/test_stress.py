@@ -61,6 +61,29 @@ def test_lithostatic_field_is_the_weight_above_each_cell_of_its_column():
     assert np.allclose(f["sigma_xx"], stress_ratio("jaky", 30.0) * f["sigma_yy"], rtol=1e-15)
 
 
+def test_in_3d_the_lithostatic_field_is_the_weight_above_each_cell_of_its_column():
+    """3-D (5 x 7 x 4, a random count in every cell): sigma_yy of each cell
+    is the weight of the grains above it in its own (z, x) column plus half
+    its own, and a checkpoint of the field held between computations
+    (every = 2) restores it exactly."""
+    sim = Simulation(bed([5, 7, 4], 10, {"model": "lithostatic", "every": 2}), comm=MPI.COMM_SELF)
+    rng = np.random.default_rng(7)
+    counts = rng.integers(0, 11, size=(4, 7, 5))
+    codes = (np.arange(10)[None, None, None, :] < counts[..., None]) * np.uint16(encode(1e-3))
+    sim.set_owned_cells(codes.astype(np.uint16))
+    f = sim.shared("stress")
+    assert f["sigma_yy"].shape == (4, 7, 5)
+    above = np.cumsum(counts[:, ::-1], axis=1)[:, ::-1] - counts
+    assert np.allclose(f["sigma_yy"], RHO * G * DY * (above + counts / 2) / 10, rtol=1e-13, atol=1e-12)
+    assert np.ptp(f["sigma_yy"][:, 0]) > 0.1 * f["sigma_yy"][:, 0].mean()     # columns differ along z too
+    assert np.allclose(f["sigma_xx"], stress_ratio("jaky", 30.0) * f["sigma_yy"], rtol=1e-15)
+    state = sim.mechanisms["stress"].state()
+    restored = Simulation(bed([5, 7, 4], 10, {"model": "lithostatic", "every": 2}), comm=MPI.COMM_SELF)
+    restored.mechanisms["stress"].load_state(state)
+    for name, value in f.items():
+        assert restored.mechanisms["stress"].field[name].tobytes() == value.tobytes(), name
+
+
 def test_janssen_model_is_the_closed_form_below_each_columns_free_surface():
     mu, K = 0.3, stress_ratio("active", 30.0)
     scene = bed([12, 60], 20, {"model": "janssen", "wall_friction": mu, "closure": "active"},
@@ -257,6 +280,12 @@ BAD = {
     "friction angle 90": ({"domain": {"shape": [8, 20]}, "stress": {"friction_angle": 90.0}},
                           ["[stress] friction_angle = 90.0", "(0, 90)"]),
     "every 0": ({"domain": {"shape": [8, 20]}, "stress": {"every": 0}}, ["[stress] every = 0"]),
+    "janssen in 3-D": ({"domain": {"shape": [8, 20, 6]}, "stress": {"model": "janssen"}},
+                       ["[stress] model = \"janssen\" is 2-D only", "\"lithostatic\" only"]),
+    "propagation in 3-D": ({"domain": {"shape": [8, 20, 6]}, "stress": {"model": "propagation"}},
+                           ["[stress] model = \"propagation\" is 2-D only"]),
+    "crushing field in 3-D": ({"domain": {"shape": [8, 20, 6]}, "stress": {}, "crushing": {"stress": "field"}},
+                              ["[crushing] stress = \"field\" is 2-D only", "\"lithostatic\""]),
     "crushing field without [stress]": ({"domain": {"shape": [8, 20]}, "crushing": {"stress": "field"}},
                                         ["[crushing] stress = \"field\"", "add a [stress] section"]),
 }
