@@ -27,7 +27,7 @@ def test_shape_is_nx_ny_nz_and_grid_px_py_pz():
      ["cylinder", "3-D"]),
     ({"domain": {"shape": [12, 6]}, "outlet": {"y": [0, 0.2], "centre": [0.5, 0.5], "radius": 0.2}},
      ["disc outlet", "3-D"]),
-    (dict(BOX, stress={"model": "lithostatic"}), ["stress", "3-D"]),
+    (dict(BOX, stress={"model": "janssen"}), ["[stress] model = \"janssen\" is 2-D only", "3-D", "lithostatic"]),
     (dict(BOX, run={"report": "silo"}), ["report", "1-D and 2-D", "silo_3d"]),
     ({"domain": {"shape": [12, 6]}, "run": {"report": "silo_3d"}}, ["silo_3d", "3-D"]),
     (dict(BOX, run={"report": "silo_3d"}), ["silo_3d", "[outlet]"]),
