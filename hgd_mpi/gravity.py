@@ -40,6 +40,7 @@ import math
 import numba
 import numpy as np
 
+from .kernels.cross_slope import NEVER
 from .rates import diffusion_probability, segregation_mixing_probabilities
 from .schema import Key, SceneError
 
@@ -59,8 +60,6 @@ KEYS = {
                              lo=-1e6, hi=1e6, length=(3,), default_text="[0, -1, 0]",
                              valid_text="3 numbers [gx, gy, gz], gy < 0"),
 }
-
-NEVER = 1 << 40          # a threshold no window difference reaches: that direction never moves
 
 
 def angle(scene):

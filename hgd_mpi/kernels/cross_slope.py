@@ -60,7 +60,7 @@ import numba
 import numpy as np
 
 NO_TILT = np.zeros(0)       # the tilt argument of an untilted gravity
-NEVER = np.int64(1 << 40)   # a threshold no window difference reaches (gravity.NEVER)
+NEVER = np.int64(1 << 40)   # a threshold no window difference reaches: that direction never moves
 
 
 @numba.njit(inline="always", cache=True)
@@ -106,6 +106,25 @@ def _column_cross(wide, wall_rows, has_wall, valid, cross_axis, z, w, x):
 
 
 @numba.njit(inline="always", cache=True)
+def _pair_rise(wide, wall_rows, has_wall, valid, axis, z, w, x, z2, x2):
+    """D of the pair (z, x)-(z2, x2) along `axis`: the two columns'
+    _column_cross across the other horizontal axis, summed (four times the
+    rise towards +cross in grains per cell)."""
+    cross_axis = 2 if axis == 0 else 0
+    return (_column_cross(wide, wall_rows, has_wall, valid, cross_axis, z, w, x)
+            + _column_cross(wide, wall_rows, has_wall, valid, cross_axis, z2, w, x2))
+
+
+@numba.njit(inline="always", cache=True)
+def _anchored(g, q, target):
+    """The staircase of T(g) advanced by `target` from the pair's own step
+    floor(g q): anchored at the pair, not at g = 0, where a step g q_eff
+    would drift from g q by g (q - q_eff) and the far side of the domain
+    would get thresholds unrelated to its T(g)."""
+    return np.int64(math.floor(g * q + target + 1e-9)) - np.int64(math.floor(g * q + 1e-9))
+
+
+@numba.njit(inline="always", cache=True)
 def cross_threshold(threshold, diff, g, q, delta, wide, wall_rows, has_wall, valid, axis, z, w, x, z2, x2):
     """T_eff of the pair (z, x)-(z2, x2) along `axis` at row w of wide, with
     window difference diff (S, not 0), global index g along its axis, table
@@ -113,19 +132,11 @@ def cross_threshold(threshold, diff, g, q, delta, wide, wall_rows, has_wall, val
     cell; module docstring).  valid[a] = the
     padded local index range of the domain's columns along a (the whole
     range when periodic)."""
-    cross_axis = 2 if axis == 0 else 0
-    d = (_column_cross(wide, wall_rows, has_wall, valid, cross_axis, z, w, x)
-         + _column_cross(wide, wall_rows, has_wall, valid, cross_axis, z2, w, x2))
-    cross = max(abs(d) / 4.0 - delta, 0.0)
+    cross = max(abs(_pair_rise(wide, wall_rows, has_wall, valid, axis, z, w, x, z2, x2)) / 4.0 - delta, 0.0)
     if cross == 0.0:
         return threshold
     q_eff = q * abs(diff) / math.sqrt(diff * diff + cross * cross)
-    # The staircase of T(g) advanced by q_eff from the pair's own step
-    # floor(g q): anchored at the pair, so T_eff <= T(g), not at g = 0,
-    # where a step g q_eff drifts from g q by g (q - q_eff) and the far
-    # side of the domain would get thresholds unrelated to its T(g).
-    step = math.floor(g * q + 1e-9)
-    return np.int64(math.floor(g * q + q_eff + 1e-9)) - np.int64(step)
+    return _anchored(g, q, q_eff)           # <= T(g)
 
 
 @numba.njit(inline="always", cache=True)
@@ -135,9 +146,7 @@ def tilted_thresholds(diff, g, q, delta, tilt, cap, wide, wall_rows, has_wall, v
     any sign), global index g along its axis, q = cap tan(phi), rounding
     allowance delta, tilt = (a along the axis, a_y, a across it), cap the
     scalar cap.  The direction the pair does not move in gets NEVER."""
-    cross_axis = 2 if axis == 0 else 0
-    d = (_column_cross(wide, wall_rows, has_wall, valid, cross_axis, z, w, x)
-         + _column_cross(wide, wall_rows, has_wall, valid, cross_axis, z2, w, x2))
+    d = _pair_rise(wide, wall_rows, has_wall, valid, axis, z, w, x, z2, x2)
     cross = max(abs(d) / 4.0 - delta, 0.0)
     if d > 0:
         cross = -cross          # d counts the rise towards +cross; s the descent
@@ -149,7 +158,6 @@ def tilted_thresholds(diff, g, q, delta, tilt, cap, wide, wall_rows, has_wall, v
     if denominator <= q or d_own == 0.0:
         return NEVER, NEVER             # lambda* >= 1 (or no crossing): at rest
     target = cap * a_own / a_y + q / denominator * d_own
-    step = math.floor(g * q + 1e-9)
     if d_own > 0.0:                     # a donates until S = target
-        return np.int64(math.floor(g * q + target + 1e-9)) - np.int64(step), NEVER
-    return NEVER, np.int64(math.floor(g * q - target + 1e-9)) - np.int64(step)
+        return _anchored(g, q, target), NEVER
+    return NEVER, _anchored(g, q, -target)
