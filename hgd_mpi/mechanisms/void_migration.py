@@ -341,13 +341,14 @@ class VoidMigration(Mechanism):
         r_lat = phy["alpha"] * sc.u * sc.dt / dx ** 2 * size[1:hi + 1]
         self.lat_threshold = np.zeros((2,) + size.shape, dtype=np.uint64)
         self.lat_threshold[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, 0.0, 0.0)
-        self.lat_threshold_x = self.lat_threshold_z = self.lat_threshold
-        if tilted and a_x != 0.0:
-            self.lat_threshold_x = np.zeros_like(self.lat_threshold)
-            self.lat_threshold_x[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, sc.u * sc.dt / dx * abs(a_x), a_x)
-        if tilted and a_z != 0.0:
-            self.lat_threshold_z = np.zeros_like(self.lat_threshold)
-            self.lat_threshold_z[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, sc.u * sc.dt / dx * abs(a_z), a_z)
+        def with_drift(a):
+            """The tables of an axis along which -g has the component a."""
+            if not (tilted and a != 0.0):
+                return self.lat_threshold
+            table = np.zeros_like(self.lat_threshold)
+            table[:, 1:hi + 1] = gravity.lateral_thresholds(sc, r_lat, sc.u * sc.dt / dx * abs(a), a)
+            return table
+        self.lat_threshold_x, self.lat_threshold_z = with_drift(a_x), with_drift(a_z)
         self.cap = smallest_count_at_or_above(phy["nu_cs"], sc.M)
         # T of every pair along the sideways axis, and grad_lim = floor(q),
         # the smaller of the two values it takes; [0] a grain moving +axis,
@@ -402,12 +403,12 @@ class VoidMigration(Mechanism):
                          self._bulk_rule(), self.cell_caps, False)
         self._lateral_x = self._lateral_z = self._lateral
         if tilted and sc.ndim == 2:
-            self._lateral_x = self._x_tables(self.thresholds_x, self.lat_threshold_x, False)
+            self._lateral_x = self._axis_tables(self.thresholds_x, self.lat_threshold_x)
         elif tilted:
             # 3-D: each axis its own drift tables, and the gate's tilt seen
             # from it: (along the axis, along y, across it).
-            self._lateral_x = self._axis_tables(self.lat_threshold_x, np.array([a_x, a_y, a_z]))
-            self._lateral_z = self._axis_tables(self.lat_threshold_z, np.array([a_z, a_y, a_x]))
+            self._lateral_x = self._axis_tables(self.thresholds, self.lat_threshold_x, tilt=np.array([a_x, a_y, a_z]))
+            self._lateral_z = self._axis_tables(self.thresholds, self.lat_threshold_z, tilt=np.array([a_z, a_y, a_x]))
         self._r_lat = r_lat                     # a rotating drum rebuilds its tables every step (_orient)
         self.rotating = gravity.rotation(sc) != 0.0
         self._codes = None                      # (_codes_in_use)
@@ -605,22 +606,19 @@ class VoidMigration(Mechanism):
                                                     self.thresholds.shape[1])
         self._first = self._first[:7] + (up,)
         self._second = self._second[:7] + (up,)
-        self._lateral_x = self._x_tables(thresholds, lat, up)
+        self._lateral_x = self._axis_tables(thresholds, lat, up)
 
-    def _x_tables(self, thresholds, lat_threshold, up):
-        """The x sub-steps' arguments when a tilted gravity gives them their
-        own gate thresholds and move thresholds (the z ones keep _lateral's);
-        `up`: gravity points up, the gate's window is read upside down."""
-        return ((self.cap, thresholds, lat_threshold) + self._lateral[3:5]
-                + (self._bulk_rule(lat_threshold), self.cell_caps, up))
-
-    def _axis_tables(self, lat_threshold, tilt):
-        """A sideways axis's arguments under a tilted gravity in 3-D: its
-        move thresholds (the drift along it), and the gate's tilt as seen
-        from it (kernels/cross_slope.py, tilted_thresholds)."""
-        wide, shift, _ = self._lateral[3]
-        return ((self.cap, self.thresholds, lat_threshold, (wide, shift, self._cross_slope(tilt)), self._lateral[4],
-                 self._bulk_rule(lat_threshold), self.cell_caps, False))
+    def _axis_tables(self, thresholds, lat_threshold, up=False, tilt=None):
+        """A sideways axis's arguments when a tilted gravity gives it its own
+        gate thresholds and move thresholds (the drift along it; the other
+        axis keeps _lateral's); `up`: gravity points up, the gate's window is
+        read upside down; tilt (3-D): -g as seen from the axis, for the
+        gate (kernels/cross_slope.py, tilted_thresholds)."""
+        rows = self._lateral[3]
+        if tilt is not None:
+            rows = rows[:2] + (self._cross_slope(tilt),)
+        return ((self.cap, thresholds, lat_threshold, rows, self._lateral[4], self._bulk_rule(lat_threshold),
+                 self.cell_caps, up))
 
     def _codes_in_use(self):
         """The size codes the x tables of a rotating drum need, every step:
