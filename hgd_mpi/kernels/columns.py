@@ -19,3 +19,15 @@ def column_sum(col, M, table):
         s0 += table[col[k]]
         k += 1
     return (s0 + s1) + (s2 + s3)
+
+
+@numba.njit(inline="always", cache=True)
+def local_column(c, nx, offset, local_shape):
+    """(z, x) in this rank's block (unpadded local indices) of the global
+    column c = gz * nx + gx (nx the domain's width; c = gx in 1-D and 2-D),
+    or (-1, -1) when another rank owns it."""
+    lz = c // nx - offset[0]
+    lx = c % nx - offset[2]
+    if lz < 0 or lz >= local_shape[0] or lx < 0 or lx >= local_shape[2]:
+        return -1, -1
+    return lz, lx

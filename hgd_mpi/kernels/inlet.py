@@ -17,6 +17,7 @@ import numba
 import numpy as np
 
 from ..rng import STREAM_INLET, philox4x32, uniform01
+from .columns import local_column
 from .size_draws import LOGNORMAL, LOGNORMAL_ATTEMPTS, lognormal_size, size_code, size_code_from_uniform
 
 _MASK32 = np.uint64(0xFFFFFFFF)
@@ -99,11 +100,9 @@ def place(cells, counts, grains, mode, limit, targets, cumulative, rows, nx, own
             c = targets[o, j, 1]
         if gy < 0:
             continue
+        z, lx = local_column(c, nx, offset, local_shape)
         ly = gy - offset[1]
-        lx = c % nx - offset[2]
-        z = c // nx - offset[0]
-        if (lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]
-                or z < 0 or z >= local_shape[0]):
+        if z < 0 or ly < 0 or ly >= local_shape[1]:
             continue
         ly += owned[1, 0]
         lx += owned[2, 0]
@@ -140,9 +139,8 @@ def surface_rows(counts, cap, wall, columns, nx, y_lo, y_hi, owned, offset, loca
     goes to the lowest open row, which the caller knows)."""
     for c in range(columns.shape[0]):
         out[c] = -1
-        lx = columns[c] % nx - offset[2]
-        lz = columns[c] // nx - offset[0]
-        if lx < 0 or lx >= local_shape[2] or lz < 0 or lz >= local_shape[0]:
+        lz, lx = local_column(columns[c], nx, offset, local_shape)
+        if lz < 0:
             continue
         z = lz + owned[0, 0]
         top = min(y_hi, offset[1] + local_shape[1]) - 1

@@ -5,6 +5,7 @@ import numba
 import numpy as np
 
 from ..rng import STREAM_OUTLET, philox4x32
+from .columns import local_column
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 ALL = 4294967296.0          # threshold meaning "every grain": no draw
@@ -101,11 +102,9 @@ def refill(cells, counts, grains, open_cols, top, nx, owned, offset, local_shape
                        step, c3, key0, key1)
         c = open_cols[np.int64((w[0] * n) >> np.uint64(32))]     # uniform over the columns
         gy = top[c]
-        lz = c // nx - offset[0]
-        lx = c % nx - offset[2]
+        lz, lx = local_column(c, nx, offset, local_shape)
         ly = gy - offset[1]
-        if (lx < 0 or lx >= local_shape[2] or ly < 0 or ly >= local_shape[1]
-                or lz < 0 or lz >= local_shape[0]):
+        if lz < 0 or ly < 0 or ly >= local_shape[1]:
             continue
         z = lz + owned[0, 0]
         col = cells[z, ly + owned[1, 0], lx + owned[2, 0]]
