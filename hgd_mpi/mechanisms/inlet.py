@@ -151,14 +151,13 @@ def targets_of(scene, inlet):
     z0, z1 = inlet_z_cells(scene, inlet)
     nx = scene.shape[2]
     rows = np.arange(y0, y1)
-    # (z, x) columns of the box, flat, and the open cells (z, y, x) -> (y, column).
+    # (z, x) columns of the box, flat, and its open cells (z, y, x).
     cols = (np.arange(z0, z1)[:, None] * nx + np.arange(x0, x1)[None, :]).ravel()
-    opened = _open_cells(scene, np.arange(z0, z1), rows, np.arange(x0, x1))
-    opened = opened.transpose(1, 0, 2).reshape(rows.size, cols.size)
+    cells = _open_cells(scene, np.arange(z0, z1), rows, np.arange(x0, x1))
     if inlet["mode"] == "region":
-        # In (gz, gy, gx) order, as the 2-D (gy, gx).
-        iz, iy, ix = np.nonzero(opened.reshape(rows.size, z1 - z0, x1 - x0).transpose(1, 0, 2))
+        iz, iy, ix = np.nonzero(cells)              # in (gz, gy, gx) order, as the 2-D (gy, gx)
         return np.stack([rows[iy], cols[iz * (x1 - x0) + ix]], axis=1).astype(np.int64), None
+    opened = cells.transpose(1, 0, 2).reshape(rows.size, cols.size)       # (y, column)
     if inlet["mode"] == "pour":
         has = opened.any(axis=0)
         top = rows[::-1][np.argmax(opened[::-1], axis=0)]

@@ -129,8 +129,6 @@ class Stress(Mechanism):
         the x columns)."""
         d = self.sim.decomp
         counts = self.sim.counts[d.owned_slices()]
-        if counts.shape[0] == 1:
-            return counts[0]
         return counts.transpose(1, 0, 2).reshape(counts.shape[1], -1)
 
     def _as_block(self, field):
