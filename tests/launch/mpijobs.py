@@ -9,7 +9,8 @@ import pytest
 
 from scaling._common import REPO, job_command, mpi_env, run_job
 
-__all__ = ["REPO", "mpi_env", "mpirun", "hgd", "write_scene", "read_run", "run_on_grids", "run_scenes_on_grids",
+__all__ = ["REPO", "mpi_env", "mpirun", "hgd", "write_scene", "read_run", "read_run_and_groups", "run_on_grids",
+           "run_scenes_on_grids",
            "GRIDS", "run_commands_in_one_job", "one_error"]
 
 # The rank counts and process grids a rank-invariance test compares: one
@@ -42,6 +43,19 @@ def read_run(folder):
     with h5py.File(Path(folder) / "snapshots.h5", "r") as f:
         n = int(f.attrs["n_snapshots"])
         return {name: np.asarray(f[name][:n]) for name in ("lattice", "step", "grains", "outflow", "broken")}
+
+
+def read_run_and_groups(folder, groups=("inlets", "outlets")):
+    """read_run's datasets and every dataset of those groups the file has,
+    as "group/name"."""
+    import h5py
+    out = read_run(folder)
+    with h5py.File(Path(folder) / "snapshots.h5", "r") as f:
+        n = int(f.attrs["n_snapshots"])
+        for group in (g for g in groups if g in f):
+            for name in f[group]:
+                out[f"{group}/{name}"] = np.asarray(f[group][name][:n])
+    return out
 
 
 def run_on_grids(scene, folder, runs=GRIDS, read=read_run, timeout=240, args=(), check=None):

@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, read_run, run_on_grids, write_scene
+from .mpijobs import hgd, mpirun, read_run_and_groups, run_on_grids, write_scene
 
 SCENE = """
 [domain]
@@ -72,18 +72,7 @@ plots = false
 progress = false
 """
 
-GROUPS = ("inlets", "outlets")
-
-
-def read(folder):
-    """read_run's datasets and every dataset of /inlets and /outlets."""
-    out = read_run(folder)
-    with h5py.File(folder / "snapshots.h5", "r") as f:
-        n = int(f.attrs["n_snapshots"])
-        for group in GROUPS:
-            for name in f[group]:
-                out[f"{group}/{name}"] = np.asarray(f[group][name][:n])
-    return out
+read = read_run_and_groups          # read_run's datasets and every dataset of /inlets and /outlets
 
 
 @pytest.fixture(scope="module")

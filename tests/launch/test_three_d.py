@@ -7,7 +7,8 @@ restart on another grid; the angle of the collapse_3d heap."""
 import numpy as np
 import pytest
 
-from .mpijobs import hgd, mpirun, one_error, read_run, run_commands_in_one_job, run_scenes_on_grids, write_scene
+from .mpijobs import (hgd, mpirun, one_error, read_run_and_groups, run_commands_in_one_job, run_scenes_on_grids,
+                      write_scene)
 from .test_bad_input import GOOD
 
 COMMON = """
@@ -173,24 +174,6 @@ RUNS = {"round_silo": [(1, None), (2, None), (3, None), (4, None), (2, "2x1x1"),
         "fed_box": [(1, None), (3, None), (2, "1x1x2"), (4, "2x1x2"), (4, "1x2x2")]}
 
 
-def read_with_outlets(folder):
-    """read_run, the first outlet's grains put back and waiting at each
-    snapshot, and all grains delivered by the inlets and removed by the
-    outlets in each interval."""
-    import h5py
-    run = read_run(folder)
-    with h5py.File(folder / "snapshots.h5", "r") as f:
-        n = run["step"].size
-        if "outlets" in f:
-            run.update(refilled=np.asarray(f["outlets/refilled"][:n, 0]),
-                       waiting=np.asarray(f["outlets/waiting"][:n, 0]),
-                       removed=np.asarray(f["outlets/grains"][:n]).sum(axis=(1, 2)),
-                       all_refilled=np.asarray(f["outlets/refilled"][:n]).sum(axis=1))
-        if "inlets" in f:
-            run["delivered"] = np.asarray(f["inlets/grains"][:n]).sum(axis=(1, 2))
-    return run
-
-
 def grid_lines(ranks, grid, job, names):
     """Each scene of a job ran on the grid it was given."""
     if grid:
@@ -204,7 +187,7 @@ def grid_runs(tmp_path_factory):
     test below compares with round_silo's one-rank run)."""
     tmp = tmp_path_factory.mktemp("three_d")
     files = {name: write_scene(tmp / f"{name}.toml", SCENES[name] + COMMON) for name in SCENES}
-    results = run_scenes_on_grids(files, tmp, RUNS, check=grid_lines, read=read_with_outlets)
+    results = run_scenes_on_grids(files, tmp, RUNS, check=grid_lines, read=read_run_and_groups)
     return {name: (files[name], results[name]) for name in SCENES}
 
 
@@ -225,16 +208,19 @@ def test_3d_byte_identical_on_any_rank_count_and_grid(name, grid_runs):
         assert ref["outflow"][-1] > 0
         # refill: grains in the domain plus those waiting to go back stay
         # those of the start, exactly; some went back, on every grid
-        assert np.array_equal(ref["grains"] + ref["waiting"], np.full_like(ref["grains"], ref["grains"][0]))
-        assert ref["refilled"].sum() > 0
+        waiting = ref["outlets/waiting"][:, 0]
+        assert np.array_equal(ref["grains"] + waiting, np.full_like(ref["grains"], ref["grains"][0]))
+        assert ref["outlets/refilled"][:, 0].sum() > 0
     if name == "fed_box":
         # initial + in - out + put back = inside, exactly, at every snapshot
-        inflow, outflow, back = (np.cumsum(ref[k]) for k in ("delivered", "removed", "all_refilled"))
+        inflow = np.cumsum(ref["inlets/grains"].sum(axis=(1, 2)))
+        outflow = np.cumsum(ref["outlets/grains"].sum(axis=(1, 2)))
+        back = np.cumsum(ref["outlets/refilled"].sum(axis=1))
         assert inflow[-1] > 0 and outflow[-1] > 0 and back[-1] > 0
         assert np.array_equal(ref["grains"], ref["grains"][0] + inflow - outflow + back)
     for key, res in results.items():
-        refills = tuple(k for k in ("refilled", "waiting", "delivered") if k in ref)
-        for field in ("lattice", "step", "grains", "outflow") + refills:
+        assert res.keys() == ref.keys(), key
+        for field in ref:                 # every dataset, those of /inlets and /outlets included
             assert res[field].dtype == ref[field].dtype
             assert res[field].tobytes() == ref[field].tobytes(), f"{field} differs for {key}"
 
@@ -260,8 +246,8 @@ def test_3d_restart_on_another_grid_is_byte_identical(grid_runs, tmp_path):
     assert r.returncode == 3 and "stopped at step 40" in r.stdout, r.stderr[-3000:]
     r = mpirun(4, hgd("run", scene, "--output", out, "--grid", "2x1x2", "--restart", out / "checkpoints"))
     assert r.returncode == 0 and "at step 40" in r.stdout, r.stderr[-3000:]
-    ref, res = results[(1, None)], read_with_outlets(out)
-    for field in ("lattice", "step", "grains", "outflow", "refilled", "waiting"):
+    ref, res = results[(1, None)], read_run_and_groups(out)
+    for field in ref:                     # the outlets' datasets included (the waiting grains)
         assert res[field].tobytes() == ref[field].tobytes(), field
 
 
