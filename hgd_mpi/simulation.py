@@ -27,6 +27,8 @@ from .config import load_scene
 from .decomposition import CartesianDecomposition
 from .decomposition.halo import complete_sends, lattice_halo_plan
 from .decomposition.balance import Balancer
+from .decomposition.deep_halo import (DEFAULT_STEPS as DEEP_HALO_STEPS, DeepHaloStepper, OneColumnStepper,
+                                      PathChooser, reason_not_deep, reason_not_fused)
 from .fields import NO_FACES, FieldWindow, reads as field_reads
 from .initial import fill_initial, zeroed_lattice
 from .kernels.stats import column_stats, count_columns
@@ -96,6 +98,16 @@ class Simulation:
         # two ranks measured no faster with it, and a split sub-step pays a
         # second kernel call (docs/performance.md, "The default job on two ranks").
         self.overlap_halo = False
+        # Steps between two meetings of neighbours where a step is void
+        # migration alone on a 2-D lattice cut along x (decomposition/deep_halo.py;
+        # the same bits); 0: every step through the sub-steps below.
+        self.deep_halo_steps = DEEP_HALO_STEPS
+        self._deep = None               # (decomposition, steps, DeepHaloStepper, OneColumnStepper), or Nones
+        # On more ranks than one: "timed", deep halos where PathChooser's
+        # trials find them faster; "deep": wherever they apply;
+        # "one_column": never (the fused one-column step).
+        self.deep_halo_choice = "timed"
+        self._path = PathChooser(self.decomp.comm)
         self.busy_seconds = 0.0         # wall time in sub-steps' apply (the measured work of [run] balance)
         self.balance_seconds = 0.0      # wall time choosing cuts and moving blocks
         # [output] fields: the per-face move counts the kernels add to (fields.py);
@@ -277,59 +289,103 @@ class Simulation:
 
     def step(self, n=1):
         """Advance n time steps."""
-        for _ in range(n):
-            step = np.uint64(self.step_index)
-            self.step_cache.clear()
-            # Counts may have been set from outside between steps.
+        done = 0
+        while done < n:
+            deep, one_column = self._fused_steppers()
+            if one_column is None:
+                self._one_step()
+                done += 1
+                continue
+            # Whole steps up to the balancer's next check, which sees the lattice.
+            m = min(n - done, self.balancer.steps_to_check())
+            use_deep = deep is not None and self.deep_halo_choice != "one_column"
+            timed = use_deep and self.decomp.size > 1 and self.deep_halo_choice == "timed"
+            if timed:
+                use_deep, m = self._path.next_block(self.step_index, m)
+            t0 = time.perf_counter()
+            if use_deep:
+                self.step_cache.clear()
+                deep.advance(m)
+                self.balancer.after_step()
+            else:
+                for _ in range(m):
+                    one_column.step()
             self.counts_changed()
-            p_max = 0.0
-            sweeps = self.sweeps
-            if self._one_axis is not None:
-                sweeps = self._one_axis[self.step_index % 2]
-            for sweep in sweeps:
-                parity, layout = sweep.fixed_parity, sweep.fixed_layout
-                if layout is None:          # drawn: the sub-step's parity XOR this step's bit of its axis
-                    parity = self._parity(sweep.substep)
-                    layout = sweep.layouts[parity]
-                pairs, need_low, need_high = layout
-                plan = split = None
-                if need_low or need_high:
-                    plan = self._start_halo(sweep.substep.axis, need_low, need_high)
-                    split = sweep.split.get(parity) if plan is not None and self.overlap_halo else None
-                    if split is None:
-                        self._finish_halo(plan)
-                # Also with no pairs on this rank: apply may take part in a
-                # collective (a shared field), which every rank must enter.
-                t0 = time.perf_counter()
-                if split is None:
-                    p, changed = sweep.mechanism.apply(sweep.substep, step, pairs)
-                else:
-                    # The pairs that read no halo while it travels, then the rest.
-                    p, changed = sweep.mechanism.apply(sweep.substep, step, split[0])
-                    self.busy_seconds += time.perf_counter() - t0
-                    self._finish_halo(plan)
-                    t0 = time.perf_counter()
-                    p_edge, changed_edge = sweep.mechanism.apply(sweep.substep, step, split[1])
-                    p, changed = max(p, p_edge), changed or changed_edge
-                self.busy_seconds += time.perf_counter() - t0
-                if p > p_max:
-                    p_max = p
-                if changed:
-                    self.last_change_step = self.step_index
-                if sweep.mechanism.changes_counts:
-                    self.counts_changed()
-            if self._check_probabilities:
-                p_max = self.decomp.comm.allreduce(p_max, op=MPI.MAX)
-                if p_max > 1.0:
-                    raise ProbabilityError(
-                        f"step {self.step_index}: a move needed probability {p_max:.4g} > 1: crushing made "
-                        f"grains smaller than the size range dt was chosen for; lower [physics] P_stab "
-                        f"(now {self.scene.data['physics']['P_stab']}) or dt, or raise [crushing] min_size")
-            if self.field_window is not None:
-                self.field_window.sample()
-            self.step_index += 1
-            self.balancer.after_step()
+            done += m
+            if timed:
+                self._path.record(self.step_index, use_deep, m, time.perf_counter() - t0)
         complete_sends(self.decomp)         # no request left running between calls
+
+    def _fused_steppers(self):
+        """(DeepHaloStepper or None, OneColumnStepper or None) of this
+        decomposition: where a step is void migration alone on a 2-D
+        lattice cut along x, a few kernel calls a step, or k steps a call
+        (decomposition/deep_halo.py); (None, None): the sub-steps below."""
+        key = (self.decomp, self.deep_halo_steps)
+        if self._deep is None or self._deep[:2] != key:
+            if self._deep is not None and self._deep[2] is not None:
+                self._deep[2].free()
+            deep = one_column = None
+            if self.deep_halo_steps > 0 and reason_not_fused(self) is None:
+                one_column = OneColumnStepper(self)
+                if reason_not_deep(self, self.deep_halo_steps) is None:
+                    deep = DeepHaloStepper(self, self.deep_halo_steps)
+            self._deep = key + (deep, one_column)
+        return self._deep[2:]
+
+    def _one_step(self):
+        """One time step through the sub-steps of the sweeps."""
+        step = np.uint64(self.step_index)
+        self.step_cache.clear()
+        # Counts may have been set from outside between steps.
+        self.counts_changed()
+        p_max = 0.0
+        sweeps = self.sweeps
+        if self._one_axis is not None:
+            sweeps = self._one_axis[self.step_index % 2]
+        for sweep in sweeps:
+            parity, layout = sweep.fixed_parity, sweep.fixed_layout
+            if layout is None:          # drawn: the sub-step's parity XOR this step's bit of its axis
+                parity = self._parity(sweep.substep)
+                layout = sweep.layouts[parity]
+            pairs, need_low, need_high = layout
+            plan = split = None
+            if need_low or need_high:
+                plan = self._start_halo(sweep.substep.axis, need_low, need_high)
+                split = sweep.split.get(parity) if plan is not None and self.overlap_halo else None
+                if split is None:
+                    self._finish_halo(plan)
+            # Also with no pairs on this rank: apply may take part in a
+            # collective (a shared field), which every rank must enter.
+            t0 = time.perf_counter()
+            if split is None:
+                p, changed = sweep.mechanism.apply(sweep.substep, step, pairs)
+            else:
+                # The pairs that read no halo while it travels, then the rest.
+                p, changed = sweep.mechanism.apply(sweep.substep, step, split[0])
+                self.busy_seconds += time.perf_counter() - t0
+                self._finish_halo(plan)
+                t0 = time.perf_counter()
+                p_edge, changed_edge = sweep.mechanism.apply(sweep.substep, step, split[1])
+                p, changed = max(p, p_edge), changed or changed_edge
+            self.busy_seconds += time.perf_counter() - t0
+            if p > p_max:
+                p_max = p
+            if changed:
+                self.last_change_step = self.step_index
+            if sweep.mechanism.changes_counts:
+                self.counts_changed()
+        if self._check_probabilities:
+            p_max = self.decomp.comm.allreduce(p_max, op=MPI.MAX)
+            if p_max > 1.0:
+                raise ProbabilityError(
+                    f"step {self.step_index}: a move needed probability {p_max:.4g} > 1: crushing made "
+                    f"grains smaller than the size range dt was chosen for; lower [physics] P_stab "
+                    f"(now {self.scene.data['physics']['P_stab']}) or dt, or raise [crushing] min_size")
+        if self.field_window is not None:
+            self.field_window.sample()
+        self.step_index += 1
+        self.balancer.after_step()
 
     # ---------------------------------------------------------- state
     def set_owned_cells(self, codes):

@@ -14,7 +14,10 @@ condition, so the warm-up must meet each one:
 * a scene of its own for each further dict of a mechanism's `warmup` list
   (a variant: versions the first cannot reach; each says why where the
   mechanism defines it);
-* a checkpoint of the shared scene written and read back (a restart).
+* a checkpoint of the shared scene written and read back (a restart);
+* the packing of a deep-halo meeting and the fused one-column step
+  (decomposition/deep_halo.py), which a single process does not reach by
+  itself.
 
 Each scene is a few cells stepped twice.  `python scaling/warmup_coverage.py`
 lists the versions that runs compile after the warm-up, and
@@ -158,6 +161,7 @@ def warm_kernels():
     cache (ensure_warm); returns the wall seconds it took."""
     from mpi4py import MPI
 
+    from .decomposition.deep_halo import warm_slab_kernels
     from .simulation import Simulation
     t0 = time.perf_counter()
     (_, shared), *others = warmup_scenes()
@@ -166,7 +170,13 @@ def warm_kernels():
     sim.local_fields()
     _restart(sim)
     for _, scene in others:
-        Simulation(scene, comm=MPI.COMM_SELF).step(2)
+        sim = Simulation(scene, comm=MPI.COMM_SELF)
+        sim.step(2)
+        # Where deep halos apply, one process steps with them; a parallel
+        # run may step the fused one-column way (decomposition/deep_halo.py).
+        sim.deep_halo_choice = "one_column"
+        sim.step(2)
+    warm_slab_kernels()
     _write_stamp()
     return time.perf_counter() - t0
 

@@ -6,7 +6,9 @@
     mpirun -n 2 python scaling/halo_phases.py --exchange-only 5000    # one halo refresh alone
 
 The collapse of scaling/benchmark.py (100 x 50, M = 100) stepped --steps
-steps in one call after --warmup steps; every rank records CPU time (time.thread_time:
+steps in one call after --warmup steps, through the one-column engine's
+sub-steps (Simulation.deep_halo_steps = 0: the deep halos of
+decomposition/deep_halo.py step without Mechanism.apply); every rank records CPU time (time.thread_time:
 a shared machine's waits for a core are left out) per step:
 
 - step: the whole step;
@@ -106,6 +108,7 @@ def one_round(comm, clock, balance, steps, warmup, overlap, plain=False):
     import numpy as np
     scene = dict(SCENES["collapse"][0], run={"balance": balance})
     sim = Simulation(scene, comm=comm)
+    sim.deep_halo_steps = 0             # the one-column engine's phases (deep halos call no apply)
     if hasattr(sim, "overlap_halo"):
         sim.overlap_halo = overlap
     sim.step(warmup)
@@ -156,6 +159,7 @@ def exchange_only(comm, balance, repeats, warmup):
     from hgd_mpi import Simulation
     from scaling.benchmark import SCENES
     sim = Simulation(dict(SCENES["collapse"][0], run={"balance": balance}), comm=comm)
+    sim.deep_halo_steps = 0
     sim.step(warmup)
     cpu = np.zeros(repeats)
     for k in range(repeats):

@@ -18,7 +18,9 @@ waits for a core are left out):
 With C = collapse step - F, the compute that two balanced ranks share, no
 split of the lattice on two ranks can run faster than F + C / 2 a step, so
 the 1 -> 2 rank speed-up is at most (F + C) / (F + C / 2), before any halo
-exchange or waiting is counted.  One JSON line: the medians over the rounds
+exchange or waiting is counted.  This is the one-column engine of
+Simulation's sub-steps (deep_halo_steps = 0); the deep halos of
+decomposition/deep_halo.py fuse a step's kernel calls.  One JSON line: the medians over the rounds
 (each round runs both lattices once, so both see the same machine).
 """
 import argparse
@@ -74,14 +76,17 @@ def main():
     rows = {"step_us": [], "fixed_us": [], "inside_us": [], "outside_us": []}
     for _ in range(args.rounds):
         sim = Simulation(collapse)
+        sim.deep_halo_steps = 0         # the sub-steps' kernel calls (deep halos fuse them)
         sim.step(args.warmup)
         rows["step_us"].append(1e6 * _cpu_per_step(sim, args.steps))
         sim = Simulation(collapse)      # the same steps again, with the kernel calls timed
+        sim.deep_halo_steps = 0
         sim.step(args.warmup)
         inside, total = _inside_kernels(sim, args.steps)
         rows["inside_us"].append(1e6 * inside)
         rows["outside_us"].append(1e6 * (total - inside))
         small = Simulation(tiny)
+        small.deep_halo_steps = 0
         small.step(args.warmup)
         rows["fixed_us"].append(1e6 * _cpu_per_step(small, args.steps))
     med = {k: statistics.median(v) for k, v in rows.items()}

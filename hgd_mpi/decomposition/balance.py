@@ -317,6 +317,13 @@ class Balancer:
         if self.last_imbalance > self.threshold:
             self._move(balanced_cuts(sim, seconds))
 
+    def steps_to_check(self):
+        """Steps until the next step after which after_step may move the
+        blocks (a large number when it never will)."""
+        if not self.active or self.mode != "dynamic":
+            return 1 << 62
+        return self.every - self.sim.step_index % self.every
+
     def _move(self, cuts):
         t0 = time.perf_counter()
         if rebalance(self.sim, cuts):

@@ -50,7 +50,7 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, uniform01
+from ..rng import STREAM_MOVE, STREAM_ORDER, layer_classes, philox4x32, step_bit, uniform01
 
 LAYER_TAG = 0          # rng.layer_classes tag of the vertical void sub-steps
 from .columns import column_sum
@@ -63,6 +63,17 @@ from .cross_slope import cross_threshold, tilted_thresholds
 _MASK32 = np.uint64(0xFFFFFFFF)
 _TWO32 = 4294967296.0
 FREE_SLOT = 1 << 23    # counter word 3 bit of a free pair's draws ("surface" stability, bulk pairs)
+
+
+@numba.njit(inline="always", cache=True)
+def occupied_span(counts, z, y, x_from, x_to):
+    """[first, last + 1) of the x in x_from .. x_to - 1 whose cell (z, y)
+    holds grains; an empty range when none does."""
+    while x_from < x_to and counts[z, y, x_from] == 0:
+        x_from += 1
+    while x_to > x_from and counts[z, y, x_to - 1] == 0:
+        x_to -= 1
+    return x_from, x_to
 
 
 @numba.njit(inline="always", cache=True)
@@ -387,14 +398,17 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
         parity = gy % 2
         if (n_even if parity == 0 else n_odd) == 0:
             continue
+        # The void's cell (receiving a grain) and the grain's: the lower and
+        # the upper, or the other way round when gravity points up (down).
+        low, up = (lj + 1, lj) if down else (lj, lj + 1)
         for lz in range(owned[0, 0], owned[0, 1]):
             gz = offset[0] + lz - owned[0, 0]
-            for lx in range(owned[2, 0], owned[2, 1]):
+            # Only where the donor row holds grains (n_up == 0 moves nothing):
+            # a heap at rest fills a fraction of its rows.
+            x_from, x_to = occupied_span(start, lz, up, owned[2, 0], owned[2, 1])
+            for lx in range(x_from, x_to):
                 if has_wall and (wall[lz, lj, lx] or wall[lz, lj + 1, lx]):
                     continue                # a masked cell takes part in no pair
-                # The void's cell (receiving a grain) and the grain's: the lower and
-                # the upper, or the other way round when gravity points up (down).
-                low, up = (lj + 1, lj) if down else (lj, lj + 1)
                 n_low = start[lz, low, lx]
                 n_up = start[lz, up, lx]
                 cap_low = caps[lz, low, lx] if per_cell_cap else cap     # the receiving cell's
@@ -688,7 +702,17 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     n1 = owned[a1, 1] - owned[a1, 0]
     for outer in range(n0 if pairs_inner else n_pairs):
         for middle in range(n1 if pairs_inner else n0):
-            for inner in range(n_pairs if pairs_inner else n1):
+            inner_from, inner_to = 0, n_pairs if pairs_inner else n1
+            if pairs_inner:
+                # Nothing moves between two empty cells: leave out the pairs
+                # at either end of the row's list beyond its grains.
+                x_from, x_to = occupied_span(wide, owned[a0, 0] + outer, owned[a1, 0] + middle + shift,
+                                             0, wide.shape[2])
+                while inner_from < inner_to and (pair_lo[inner_from] + 1 < x_from or pair_lo[inner_from] >= x_to):
+                    inner_from += 1
+                while inner_to > inner_from and (pair_lo[inner_to - 1] + 1 < x_from or pair_lo[inner_to - 1] >= x_to):
+                    inner_to -= 1
+            for inner in range(inner_from, inner_to):
                 if pairs_inner:
                     p, i0, i1 = inner, owned[a0, 0] + outer, owned[a1, 0] + middle
                 else:
@@ -775,3 +799,94 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
                     faces[z, y, x, 0] += moved if excess > 0 else -moved
                     faces[z, y, x, 1] += moved
     return total
+
+
+@numba.njit(cache=True)
+def _first_pair_at_or_above(lo, c):
+    """The index of the first entry of the sorted `lo` that is >= c."""
+    i = 0
+    while i < lo.shape[0] and lo[i] < c:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True)
+def deep_halo_steps(cells, counts, wide, owned_y, x0, gshape, first_step, n_steps, key0, key1, y_pairs,
+                    x_pairs, valid, shrink, first, second, lateral, faces_y, faces_x, flight):
+    """n_steps whole steps of void migration in one call, on a 2-D block
+    whose halo along x is deep enough for all of them (hgd_mpi/deep_halo.py):
+    per step the two vertical sub-steps (ids 0, 1), then the x pairs of the
+    parity order drawn for the step (ids 2, 3), with the arguments that
+    Simulation.step gives the separate kernels, so every bit is theirs.
+
+    cells, counts: the deep block, its column 0 at global x = x0; wide: its
+    gate window (counts of owned_y's rows, two fixed rows either side);
+    y_pairs: the vertical sub-steps' pairs (both parities); x_pairs: per
+    parity, (lower local x, its global x) of every x pair inside the block,
+    sorted; valid = [lo, hi): the columns exact at the start, of which a
+    side with shrink[side] loses one column to every sideways sub-step (its
+    outermost column's partner lies beyond the block, so it goes stale):
+    only exact columns are stepped, so every move counted is a move of the
+    global lattice.  Returns the last step that moved a grain, or -1."""
+    owned = np.zeros((3, 2), dtype=np.int64)
+    owned[0, 1] = cells.shape[0]
+    owned[1, 0] = owned_y[0]
+    owned[1, 1] = owned_y[1]
+    offset = np.zeros(3, dtype=np.int64)
+    ny = owned_y[1] - owned_y[0]
+    lo, hi = valid[0], valid[1]
+    last = -1
+    for s in range(n_steps):
+        step = np.uint64(first_step + s)
+        owned[2, 0] = lo
+        owned[2, 1] = hi
+        offset[2] = x0 + lo
+        block = (cells, counts, owned, offset, gshape)
+        moved = vertical_substep(block, y_pairs, (key0, key1, step, np.int64(0)), first, faces_y, flight)[1]
+        moved += vertical_substep(block, y_pairs, (key0, key1, step, np.int64(1)), second, faces_y, flight)[1]
+        bit = step_bit(key0, key1, step, np.int64(2))
+        for i in range(2):
+            pair_lo, pair_gid = x_pairs[i ^ bit]
+            a = _first_pair_at_or_above(pair_lo, lo)
+            b = _first_pair_at_or_above(pair_lo, hi - 1)     # the pair (c, c + 1) needs c + 1 < hi
+            # The gate window: the counts at the start of the sub-step.
+            for z in range(cells.shape[0]):
+                for j in range(ny):
+                    for x in range(lo, hi):
+                        wide[z, j + 2, x] = counts[z, owned_y[0] + j, x]
+            moved += lateral_substep(block, 2, (pair_lo[a:b], pair_gid[a:b]), (key0, key1, step, np.int64(2 + i)),
+                                     lateral, faces_x)
+            if shrink[0]:
+                lo += 1
+            if shrink[1]:
+                hi -= 1
+        if moved:
+            last = first_step + s
+    return last
+
+
+@numba.njit(cache=True)
+def void_substeps(block, wide, step, first_id, end_id, key0, key1, y_pairs, x_pairs, bit, first, second,
+                  lateral, faces_y, faces_x, flight):
+    """The sub-steps first_id .. end_id - 1 of one step of void migration
+    on a 2-D block cut along x only, in one call (decomposition/deep_halo.py,
+    OneColumnStepper): the calls Simulation.step makes for them, with the
+    same arguments.  x_pairs: per parity, the pairs of the block's layout
+    (decomp.pairs); bit: the step's parity order (ids 2, 3 take parities
+    bit, 1 - bit); wide: the gate window, refreshed from the counts of the
+    block's rows before each sideways sub-step.  Returns the moves."""
+    cells, counts, owned, offset, gshape = block
+    moved = 0
+    for substep in range(first_id, end_id):
+        if substep == 0:
+            moved += vertical_substep(block, y_pairs, (key0, key1, step, np.int64(0)), first, faces_y, flight)[1]
+        elif substep == 1:
+            moved += vertical_substep(block, y_pairs, (key0, key1, step, np.int64(1)), second, faces_y, flight)[1]
+        else:
+            for z in range(cells.shape[0]):
+                for j in range(owned[1, 1] - owned[1, 0]):
+                    for x in range(cells.shape[2]):
+                        wide[z, j + 2, x] = counts[z, owned[1, 0] + j, x]
+            moved += lateral_substep(block, 2, x_pairs[(substep - 2) ^ bit], (key0, key1, step, np.int64(substep)),
+                                     lateral, faces_x)
+    return moved

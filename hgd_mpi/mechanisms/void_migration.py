@@ -269,7 +269,10 @@ class VoidMigration(Mechanism):
     changes_counts = True
     probability_grows_for_small_grains = True
     one_axis_at_twice_the_rate = True       # axis_share
-    warmup = {"initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}}
+    # The variant: deep halos (decomposition/deep_halo.py) step void
+    # migration alone between walls, which the shared periodic scene is not.
+    warmup = [{"initial": {"kind": "column", "x": [0.0, 0.5], "nu": 0.5}},
+              {"domain": {"boundary_x": "wall"}, "grains": {"distribution": "bidisperse", "sizes": [0.001, 0.002]}}]
     benchmark = {}
 
     # ---------------------------------------------------------- the scene

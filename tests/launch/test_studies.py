@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from .mpijobs import REPO, mpi_env
+from .mpijobs import REPO, mpi_env, mpirun
 
 # "median [min, max]" as the study tables print it.
 RANGE = re.compile(r"([-\d.e+]+) \[([-\d.e+]+), ([-\d.e+]+)\]")
@@ -184,3 +184,11 @@ def test_the_accuracy_table_reads_the_cheapest_safe_box():
     corner, box = safe_corner(points, 0.035)
     assert (corner["ny"], corner["M"], corner["P_stab"]) == (100, 100, 0.25) and box == [corner]
     assert safe_corner(points, 0.01) is None
+
+
+def test_fused_steps_compares_every_way_of_stepping_on_the_same_lattice():
+    """scaling/fused_steps.py on two ranks: four ways, one trajectory."""
+    r = mpirun(2, [sys.executable, str(REPO / "scaling" / "fused_steps.py"), "--steps", "600"], timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "the same lattice in every way: True" in r.stdout
+    assert [line.split()[0] for line in r.stdout.splitlines()[1:]] == ["substeps", "one_column", "deep", "timed"]

@@ -1,0 +1,82 @@
+"""Deep halos (hgd_mpi/decomposition/deep_halo.py) on one process: which
+scenes use them, the rule that only columns still exact are stepped (a
+stale column's moves would be counted as moves of the lattice and delay
+the rest of until = "rest"), and the slab packing of a meeting.  The bits
+against the one-column engine on 2, 3 and 4 ranks: tests/mpi/test_deep_halo.py."""
+import numpy as np
+import pytest
+
+from hgd_mpi import load_scene
+from hgd_mpi import sizes as size_codes
+from hgd_mpi.decomposition.deep_halo import reason_not_deep
+from hgd_mpi.kernels.slabs import pack_slab, unpack_slab
+from hgd_mpi.rng import step_bit
+from hgd_mpi.scenes import find_scene
+from hgd_mpi.simulation import Simulation
+
+SCENE = load_scene(find_scene("collapse")).with_changes(
+    domain={"shape": [40, 20], "M": 20}, run={"until": "steps", "steps": 10})
+
+
+def test_the_default_collapse_steps_with_deep_halos_and_other_mechanisms_do_not():
+    assert reason_not_deep(Simulation(find_scene("collapse")), 4) is None
+    assert reason_not_deep(Simulation(SCENE), 0) == "deep halos are off"
+    for scene, words in ((find_scene("segregation"), "other than void migration"),
+                         (find_scene("silo"), "other than void migration"),
+                         (SCENE.with_changes(domain={"boundary_x": "periodic"}), "periodic")):
+        reason = reason_not_deep(Simulation(scene), 4)
+        assert reason is not None and words in reason, (scene, reason)
+
+
+def pile_beside_an_empty_column(sim, x):
+    """All voids but column x, full of small grains: it rests along y, and
+    spreads sideways into an empty neighbour."""
+    cells = np.zeros_like(sim.owned_cells())
+    cells[:, :, x, :] = size_codes.encode(0.001)
+    sim.set_owned_cells(cells)
+
+
+@pytest.mark.parametrize("step", [0, 1, 2, 3])
+def test_a_column_gone_stale_is_not_stepped(step):
+    """A widened side's outermost exact column pairs, in the first sideways
+    sub-step, with the column beyond it: from then on it is stale, and the
+    second sub-step must leave its pair with the next column alone.  A pile
+    there, beside an empty column, would spread (the controls)."""
+    sim = Simulation(SCENE)
+    deep = sim._fused_steppers()[0]
+    first_parity = int(step_bit(sim.key[0], sim.key[1], np.uint64(step), 2))
+    x = 20 if (20 - 1) % 2 == first_parity else 21        # (x - 1, x) is a pair of the first sub-step
+    pile_beside_an_empty_column(sim, x)
+    h = sim.decomp.halo[2]
+    deep.valid[:] = (h + x, h + sim.decomp.local_shape[2])
+    deep.shrink[:] = (True, False)
+    assert deep.run_block(step, 1) == -1
+    # Controls: the same pile moves when the column is taken as exact.
+    deep.shrink[:] = (False, False)
+    assert deep.run_block(step, 1) == step
+    pile_beside_an_empty_column(sim, x)
+    deep.valid[:] = (h + x - 1, h + sim.decomp.local_shape[2])
+    deep.shrink[:] = (True, False)
+    assert deep.run_block(step, 1) == step
+
+
+def test_a_slab_travels_up_to_its_highest_occupied_row_and_clears_the_rows_above():
+    rng = np.random.default_rng(5)
+    M, ny, nx = 6, 9, 7
+    cells = np.zeros((1, ny, nx, M), dtype=np.uint16)
+    cells[0, :4, 2:5] = rng.integers(0, 3, size=(4, 3, M))
+    cells[0, 0, 2:5, 0] = 1                          # every column of the slab holds a grain
+    counts = np.count_nonzero(cells, axis=3).astype(np.int32)
+    cell_buf = np.empty(ny * 3 * M, dtype=np.uint16)
+    count_buf = np.empty((1, ny, 3), dtype=np.int32)
+    used = pack_slab(cells, counts, 2, 5, cell_buf, count_buf)
+    top = 1 + max(y for y in range(ny) if counts[0, y, 2:5].any())
+    assert used == top * 3 * M < cell_buf.size
+    # Into a slab that held grains higher up: those rows become voids.
+    into = np.zeros_like(cells)
+    into[0, :, 0:3] = 2
+    into_counts = np.count_nonzero(into, axis=3).astype(np.int32)
+    unpack_slab(into, into_counts, 0, 3, cell_buf[:used].copy(), count_buf)
+    assert np.array_equal(into[0, :, 0:3], cells[0, :, 2:5])
+    assert np.array_equal(into_counts[0, :, 0:3], counts[0, :, 2:5])
+    assert (into[0, :, 3:] == 0).all()
