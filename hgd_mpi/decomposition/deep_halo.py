@@ -20,12 +20,21 @@ last of them.  A halo column is stepped on both ranks, with the same draws
 column engine whatever the rank count.
 
 Used where a step is void migration alone on a 2-D lattice cut along x
-only (`reason_not_deep`); everything else steps through the sub-steps of
-Simulation.step.  The widened copy is taken when a Simulation.step call
-starts and copied back when it ends (a step-controller chunk, at most 200
-steps), and only for blocks of at most MAX_BLOCK_BYTES (4 MiB), where the
-meetings matter; a larger block steps the one-column way, so the memory
-per cell of large lattices stays what docs/performance.md states.
+only (`reason_not_fused`, `reason_not_deep`); everything else steps
+through the sub-steps of Simulation.step.  The widened copy is taken when
+a Simulation.step call starts and copied back when it ends (a
+step-controller chunk, at most 200 steps), and only for blocks of at most
+MAX_BLOCK_BYTES (4 MiB), where the meetings matter, so the memory per
+cell of large lattices stays what docs/performance.md states.
+
+- DeepHaloStepper: k steps a kernel call (on one rank in place, with no
+  meeting).
+- OneColumnStepper: the one-column engine's step in two kernel calls on
+  two ranks (up to the straddling sideways sub-step, the halo, the rest),
+  where deep halos are not usable or not chosen.
+- PathChooser: on more ranks than one, which of the two is faster now
+  (timed trials; the columns beside a cut are stepped twice with deep
+  halos, which costs more than it saves while they flow fast).
 """
 import time
 
@@ -38,7 +47,7 @@ from ..kernels.slabs import pack_slab, unpack_slab
 from ..kernels.void_migration import deep_halo_steps, fixed_drift, void_substeps
 from ..rng import step_bit
 
-DEFAULT_STEPS = 4              # k: steps between two meetings (docs/performance.md, "Deep halos")
+DEFAULT_STEPS = 4              # k: steps between two meetings (docs/performance.md, "Fused steps and deep halos")
 MAX_BLOCK_BYTES = 4 << 20      # a larger block's step is long enough that meeting every step costs ~nothing
 _TAG_LOW, _TAG_HIGH = 50, 52   # + 0 cells, + 1 counts; LOW: travels towards the low neighbour
 X_AXIS, Y_AXIS = 2, 1

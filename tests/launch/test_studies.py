@@ -63,7 +63,11 @@ def test_default_job_study_alternates_one_and_two_ranks():
     (t1,), (t2,), (s,) = result["one_rank_s"], result["many_ranks_s"], result["speedups"]
     assert t1 > 0 and t2 > 0 and s == pytest.approx(t1 / t2, abs=1e-3)
     assert result["speedup_min"] == result["speedup_median"] == result["speedup_max"] == round(s, 3)
-    assert f"pair 1: 1 rank {t1:.1f} s, 2 ranks {t2:.1f} s, speed-up {s:.2f}" in out
+    # The line prints the unrounded ratio to 2 digits, the JSON to 3: a
+    # ratio of 0.37496 is 0.37 there and 0.375 here.
+    printed = re.search(r"pair 1: 1 rank ([\d.]+) s, 2 ranks ([\d.]+) s, speed-up ([\d.]+)", out)
+    assert printed and printed.group(1, 2) == (f"{t1:.1f}", f"{t2:.1f}"), out
+    assert abs(float(printed.group(3)) - s) <= 0.0051, out
 
 
 def test_halo_phases_times_the_sub_steps_it_wraps():
