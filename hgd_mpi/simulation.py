@@ -15,6 +15,11 @@ with a column in the halo wait for it: _split_pairs); a column sub-step needs no
 pressure, an allreduce of integer row counts) are computed when a mechanism first asks for them and dropped
 after any sub-step of a mechanism that changes column counts; a field a
 mechanism provides (the stress field) is that mechanism's to hold.
+
+Where a step is void migration alone on a 2-D lattice cut along x, its
+sub-steps run fused: k steps a kernel call on one rank, and on more a
+step in two calls or k steps between meetings over deep halos, whichever
+is faster now (decomposition/deep_halo.py); the same bits.
 """
 import time
 
