@@ -66,17 +66,6 @@ FREE_SLOT = 1 << 23    # counter word 3 bit of a free pair's draws ("surface" st
 
 
 @numba.njit(inline="always", cache=True)
-def occupied_span(counts, z, y, x_from, x_to):
-    """[first, last + 1) of the x in x_from .. x_to - 1 whose cell (z, y)
-    holds grains; an empty range when none does."""
-    while x_from < x_to and counts[z, y, x_from] == 0:
-        x_from += 1
-    while x_to > x_from and counts[z, y, x_to - 1] == 0:
-        x_to -= 1
-    return x_from, x_to
-
-
-@numba.njit(inline="always", cache=True)
 def _column_pair(axis, lo, other0, other1):
     """Local (z, y, x) of the lower/left cell of a pair along axis, given its
     index lo along the axis and its indices along the other two axes (in
@@ -398,17 +387,14 @@ def vertical_substep(block, pairs, draw, params, faces, flight):
         parity = gy % 2
         if (n_even if parity == 0 else n_odd) == 0:
             continue
-        # The void's cell (receiving a grain) and the grain's: the lower and
-        # the upper, or the other way round when gravity points up (down).
-        low, up = (lj + 1, lj) if down else (lj, lj + 1)
         for lz in range(owned[0, 0], owned[0, 1]):
             gz = offset[0] + lz - owned[0, 0]
-            # Only where the donor row holds grains (n_up == 0 moves nothing):
-            # a heap at rest fills a fraction of its rows.
-            x_from, x_to = occupied_span(start, lz, up, owned[2, 0], owned[2, 1])
-            for lx in range(x_from, x_to):
+            for lx in range(owned[2, 0], owned[2, 1]):
                 if has_wall and (wall[lz, lj, lx] or wall[lz, lj + 1, lx]):
                     continue                # a masked cell takes part in no pair
+                # The void's cell (receiving a grain) and the grain's: the lower and
+                # the upper, or the other way round when gravity points up (down).
+                low, up = (lj + 1, lj) if down else (lj, lj + 1)
                 n_low = start[lz, low, lx]
                 n_up = start[lz, up, lx]
                 cap_low = caps[lz, low, lx] if per_cell_cap else cap     # the receiving cell's
@@ -702,17 +688,7 @@ def lateral_substep(block, axis, pairs, draw, params, faces):
     n1 = owned[a1, 1] - owned[a1, 0]
     for outer in range(n0 if pairs_inner else n_pairs):
         for middle in range(n1 if pairs_inner else n0):
-            inner_from, inner_to = 0, n_pairs if pairs_inner else n1
-            if pairs_inner:
-                # Nothing moves between two empty cells: leave out the pairs
-                # at either end of the row's list beyond its grains.
-                x_from, x_to = occupied_span(wide, owned[a0, 0] + outer, owned[a1, 0] + middle + shift,
-                                             0, wide.shape[2])
-                while inner_from < inner_to and (pair_lo[inner_from] + 1 < x_from or pair_lo[inner_from] >= x_to):
-                    inner_from += 1
-                while inner_to > inner_from and (pair_lo[inner_to - 1] + 1 < x_from or pair_lo[inner_to - 1] >= x_to):
-                    inner_to -= 1
-            for inner in range(inner_from, inner_to):
+            for inner in range(n_pairs if pairs_inner else n1):
                 if pairs_inner:
                     p, i0, i1 = inner, owned[a0, 0] + outer, owned[a1, 0] + middle
                 else:
