@@ -85,8 +85,11 @@ def runs(tmp_path_factory):
     moves = []
     arch_frames, arch_outflow, velocity_at_stop = _reference(arch)
     column_frames, _, _ = _reference(SCENE.replace("max_speed = 2.0\n", 'max_speed = 2.0\ncontact = "column"\n'))
-    # Rebalanced every 10 steps at any imbalance: blocks move while speeds are non-zero.
-    balanced = ("--set", 'run.balance="dynamic"', "--set", "run.balance_every=10", "--set",
+    # Rebalanced every 5 steps at any imbalance: blocks move while speeds
+    # are non-zero.  The cuts come from measured times, so whether a check
+    # moves them is up to the machine: 20 checks, not 10 (one run under a
+    # loaded suite moved once in 10).
+    balanced = ("--set", 'run.balance="dynamic"', "--set", "run.balance_every=5", "--set",
                 "run.balance_threshold=1.0")
     grids = run_on_grids(scene, tmp, ((4, "2x2"),), args=balanced,
                          check=lambda ranks, grid, job: moves.append(BALANCE_MOVES.search(job.stdout)))
