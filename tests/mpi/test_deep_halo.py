@@ -109,3 +109,27 @@ def test_the_one_column_steps_in_few_kernel_calls_give_its_bits():
     equal = COMM.rank != 0 or np.array_equal(lattice, reference)
     assert sim._deep[3] is not None and sim.balancer.moves >= 1
     assert same_everywhere(equal) and last == last_ref
+
+
+@pytest.mark.mpi(min_size=2)
+@pytest.mark.parametrize("changes", [
+    {"domain": {"shape": [3, 5], "M": 4}},                           # blocks of one or two columns
+    {"domain": {"shape": [9, 2], "M": 12}},                          # two rows
+    {"domain": {"shape": [30, 12], "M": 16}, "grains": {"distribution": "mono", "size": 0.001}},
+], ids=["narrow", "two_rows", "one_size"])
+def test_every_way_of_stepping_gives_the_bits_of_the_sub_steps_on_small_lattices(changes):
+    """Deep halos of 4 and 1 steps, the fused one-column step and the timed
+    choice, on lattices at the edges of what they handle (a block may be
+    too narrow for the halo, or hold one column; the one-size drift)."""
+    scene = SCENE.with_changes(changes)
+    results = []
+    for k, choice in ((0, "timed"), (4, "timed"), (4, "deep"), (4, "one_column"), (1, "deep")):
+        sim = Simulation(scene, comm=COMM)
+        sim.deep_halo_steps, sim.deep_halo_choice = k, choice
+        while sim.step_index < 300:
+            sim.step(min(37, 300 - sim.step_index))
+        results.append((sim.gather(), COMM.allreduce(sim.last_change_step, op=MPI.MAX)))
+    (reference, last_ref), others = results[0], results[1:]
+    equal = COMM.rank != 0 or all(np.array_equal(lattice, reference) for lattice, _ in others)
+    assert same_everywhere(equal) and all(last == last_ref for _, last in others)
+    assert last_ref > 0                 # grains moved
