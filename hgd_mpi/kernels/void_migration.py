@@ -787,61 +787,6 @@ def _first_pair_at_or_above(lo, c):
 
 
 @numba.njit(cache=True)
-def deep_halo_steps(cells, counts, wide, owned_y, x0, gshape, first_step, n_steps, key0, key1, y_pairs,
-                    x_pairs, valid, shrink, first, second, lateral, faces_y, faces_x, flight):
-    """n_steps whole steps of void migration in one call, on a 2-D block
-    whose halo along x is deep enough for all of them (hgd_mpi/deep_halo.py):
-    per step the two vertical sub-steps (ids 0, 1), then the x pairs of the
-    parity order drawn for the step (ids 2, 3), with the arguments that
-    Simulation.step gives the separate kernels, so every bit is theirs.
-
-    cells, counts: the deep block, its column 0 at global x = x0; wide: its
-    gate window (counts of owned_y's rows, two fixed rows either side);
-    y_pairs: the vertical sub-steps' pairs (both parities); x_pairs: per
-    parity, (lower local x, its global x) of every x pair inside the block,
-    sorted; valid = [lo, hi): the columns exact at the start, of which a
-    side with shrink[side] loses one column to every sideways sub-step (its
-    outermost column's partner lies beyond the block, so it goes stale):
-    only exact columns are stepped, so every move counted is a move of the
-    global lattice.  Returns the last step that moved a grain, or -1."""
-    owned = np.zeros((3, 2), dtype=np.int64)
-    owned[0, 1] = cells.shape[0]
-    owned[1, 0] = owned_y[0]
-    owned[1, 1] = owned_y[1]
-    offset = np.zeros(3, dtype=np.int64)
-    ny = owned_y[1] - owned_y[0]
-    lo, hi = valid[0], valid[1]
-    last = -1
-    for s in range(n_steps):
-        step = np.uint64(first_step + s)
-        owned[2, 0] = lo
-        owned[2, 1] = hi
-        offset[2] = x0 + lo
-        block = (cells, counts, owned, offset, gshape)
-        moved = vertical_substep(block, y_pairs, (key0, key1, step, np.int64(0)), first, faces_y, flight)[1]
-        moved += vertical_substep(block, y_pairs, (key0, key1, step, np.int64(1)), second, faces_y, flight)[1]
-        bit = step_bit(key0, key1, step, np.int64(2))
-        for i in range(2):
-            pair_lo, pair_gid = x_pairs[i ^ bit]
-            a = _first_pair_at_or_above(pair_lo, lo)
-            b = _first_pair_at_or_above(pair_lo, hi - 1)     # the pair (c, c + 1) needs c + 1 < hi
-            # The gate window: the counts at the start of the sub-step.
-            for z in range(cells.shape[0]):
-                for j in range(ny):
-                    for x in range(lo, hi):
-                        wide[z, j + 2, x] = counts[z, owned_y[0] + j, x]
-            moved += lateral_substep(block, 2, (pair_lo[a:b], pair_gid[a:b]), (key0, key1, step, np.int64(2 + i)),
-                                     lateral, faces_x)
-            if shrink[0]:
-                lo += 1
-            if shrink[1]:
-                hi -= 1
-        if moved:
-            last = first_step + s
-    return last
-
-
-@numba.njit(cache=True)
 def void_substeps(block, wide, step, first_id, end_id, key0, key1, y_pairs, x_pairs, bit, first, second,
                   lateral, faces_y, faces_x, flight):
     """The sub-steps first_id .. end_id - 1 of one step of void migration
@@ -866,3 +811,52 @@ def void_substeps(block, wide, step, first_id, end_id, key0, key1, y_pairs, x_pa
             moved += lateral_substep(block, 2, x_pairs[(substep - 2) ^ bit], (key0, key1, step, np.int64(substep)),
                                      lateral, faces_x)
     return moved
+
+
+@numba.njit(cache=True)
+def deep_halo_steps(cells, counts, wide, owned_y, x0, gshape, first_step, n_steps, key0, key1, y_pairs,
+                    x_pairs, valid, shrink, first, second, lateral, faces_y, faces_x, flight):
+    """n_steps whole steps of void migration in one call, on a 2-D block
+    whose halo along x is deep enough for all of them (hgd_mpi/deep_halo.py):
+    per step the sub-steps of void_substeps, only their pairs narrowed to
+    the exact columns, so every bit is that of Simulation.step's kernels.
+
+    cells, counts: the deep block, its column 0 at global x = x0; wide: its
+    gate window (counts of owned_y's rows, two fixed rows either side);
+    y_pairs: the vertical sub-steps' pairs (both parities); x_pairs: per
+    parity, (lower local x, its global x) of every x pair inside the block,
+    sorted; valid = [lo, hi): the columns exact at the start, of which a
+    side with shrink[side] loses one column to every sideways sub-step (its
+    outermost column's partner lies beyond the block, so it goes stale):
+    only exact columns are stepped, so every move counted is a move of the
+    global lattice.  Returns the last step that moved a grain, or -1."""
+    owned = np.zeros((3, 2), dtype=np.int64)
+    owned[0, 1] = cells.shape[0]
+    owned[1, 0] = owned_y[0]
+    owned[1, 1] = owned_y[1]
+    offset = np.zeros(3, dtype=np.int64)
+    block = (cells, counts, owned, offset, gshape)
+    lo, hi = valid[0], valid[1]
+    last = -1
+    for s in range(n_steps):
+        step = np.uint64(first_step + s)
+        owned[2, 0] = lo
+        owned[2, 1] = hi
+        offset[2] = x0 + lo
+        bit = step_bit(key0, key1, step, np.int64(2))
+        moved = void_substeps(block, wide, step, 0, 2, key0, key1, y_pairs, x_pairs, bit, first, second,
+                              lateral, faces_y, faces_x, flight)
+        for i in range(2):
+            pair_lo, pair_gid = x_pairs[i ^ bit]
+            a = _first_pair_at_or_above(pair_lo, lo)
+            b = _first_pair_at_or_above(pair_lo, hi - 1)     # the pair (c, c + 1) needs c + 1 < hi
+            exact = (pair_lo[a:b], pair_gid[a:b])
+            moved += void_substeps(block, wide, step, 2 + i, 3 + i, key0, key1, y_pairs, (exact, exact), bit, first,
+                                   second, lateral, faces_y, faces_x, flight)
+            if shrink[0]:
+                lo += 1
+            if shrink[1]:
+                hi -= 1
+        if moved:
+            last = first_step + s
+    return last
