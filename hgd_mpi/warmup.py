@@ -161,7 +161,7 @@ def warm_kernels():
     cache (ensure_warm); returns the wall seconds it took."""
     from mpi4py import MPI
 
-    from .decomposition.deep_halo import warm_slab_kernels
+    from .decomposition.deep_halo import reason_not_fused, warm_slab_kernels
     from .simulation import Simulation
     t0 = time.perf_counter()
     (_, shared), *others = warmup_scenes()
@@ -172,10 +172,11 @@ def warm_kernels():
     for _, scene in others:
         sim = Simulation(scene, comm=MPI.COMM_SELF)
         sim.step(2)
-        # Where deep halos apply, one process steps with them; a parallel
-        # run may step the fused one-column way (decomposition/deep_halo.py).
-        sim.deep_halo_choice = "one_column"
-        sim.step(2)
+        if reason_not_fused(sim) is None:
+            # One process steps with deep halos here; a parallel run may
+            # step the fused one-column way (decomposition/deep_halo.py).
+            sim.deep_halo_choice = "one_column"
+            sim.step(2)
     warm_slab_kernels()
     _write_stamp()
     return time.perf_counter() - t0
